@@ -1,0 +1,1 @@
+"""Co-simulation master, command line and the paper's comparison."""

@@ -1,0 +1,17 @@
+"""Exceptions of the master and the command line.
+
+:class:`UsageError` is what a user can fix (a file, a name, a value); the command line
+prints its message as one line and exits with status 2.
+"""
+from fmus.models.errors import ModelError
+
+
+class UsageError(Exception):
+    """Bad input from the user: the message says what is wrong and what to do."""
+
+
+class CosimError(Exception):
+    """A co-simulation failed while running (an FMU returned an error, a rig stopped)."""
+
+
+__all__ = ["UsageError", "CosimError", "ModelError"]

@@ -1,0 +1,202 @@
+"""The ball-screw plant against a tight-tolerance scipy integration and closed forms."""
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from fmus.models import BallScrewPlant, InputError, PlantParams
+from fmus.models.friction import bristle_rate
+
+DT = 1e-3
+
+
+def reference(params: PlantParams, profile, n: int) -> np.ndarray:
+    """[q, q_dot, z] after each step: Radau (rtol 1e-10) on the same zero-order-hold torque."""
+    f = params.friction()
+    J = params.J + params.J_load
+
+    def rhs(t, y, u):
+        q, v, z = y
+        z_dot = v - bristle_rate(v, f) * z
+        T_f = f.sigma_0 * z + f.sigma_1 * z_dot + f.sigma_2 * v
+        T_d = params.ripple_amplitude * math.sin(params.ripple_wavenumber * q + params.ripple_phase)
+        return [v, (u - T_f - T_d) / J, z_dot]
+
+    y = np.array([params.q0, params.q_dot0, params.z0])
+    out = np.empty((n, 3))
+    for k in range(n):
+        sol = solve_ivp(rhs, (k * DT, (k + 1) * DT), y, method="Radau", rtol=1e-10, atol=1e-13,
+                        args=(profile(k * DT),))
+        y = sol.y[:, -1]
+        out[k] = y
+    return out
+
+
+def simulate(params: PlantParams, profile, n: int) -> np.ndarray:
+    plant = BallScrewPlant(params, DT)
+    out = np.empty((n, 3))
+    for k in range(n):
+        plant.step(profile(k * DT), DT)
+        out[k] = plant.q, plant.q_dot, plant.z
+    return out
+
+
+IDEAL = PlantParams(dac_bits=0, counts_per_rev=0)
+PROFILES = {
+    # sliding both ways up to ~0.45 rad/s with many reversals
+    "sine+harmonic": lambda t: 0.3 * math.sin(2 * math.pi * 0.5 * t) + 0.05 * math.sin(2 * math.pi * 3 * t),
+    # hovers around break-away: stick, pre-sliding and slow slip
+    "near-breakaway": lambda t: 0.115 * math.sin(2 * math.pi * 1.0 * t) + 0.01,
+    # torque steps (zero-order hold edges inside the profile)
+    "steps": lambda t: 0.4 if (t % 0.8) < 0.4 else -0.35,
+}
+
+
+@pytest.fixture(scope="module")
+def references():
+    return {name: reference(IDEAL, prof, 2000) for name, prof in PROFILES.items()}
+
+
+@pytest.mark.parametrize("name", PROFILES)
+def test_open_loop_matches_radau(name, references):
+    # default sub-stepping (0.1 ms): position error below 1e-6 rad over 2 s
+    out = simulate(IDEAL, PROFILES[name], 2000)
+    ref = references[name]
+    assert np.max(np.abs(out[:, 0] - ref[:, 0])) < 1e-6
+    assert np.max(np.abs(out[:, 1] - ref[:, 1])) < 1e-5
+    assert np.max(np.abs(out[:, 2] - ref[:, 2])) < 1e-7
+
+
+def test_error_converges_at_second_order(references):
+    # halving the sub-step divides the position error by ~4 (the scheme is second order);
+    # accept an observed order above 1.8 between 1 ms and 0.125 ms sub-steps
+    ref = references["sine+harmonic"]
+    steps = [1e-3, 5e-4, 2.5e-4, 1.25e-4]
+    errors = [np.max(np.abs(simulate(IDEAL.replace(max_substep=h), PROFILES["sine+harmonic"], 2000)[:, 0]
+                            - ref[:, 0])) for h in steps]
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all(orders > 1.8), (errors, orders)
+
+
+def test_ripple_disturbance_matches_radau():
+    params = IDEAL.replace(ripple_amplitude=0.05, ripple_wavenumber=40.0)
+    prof = PROFILES["sine+harmonic"]
+    ref = reference(params, prof, 1000)
+    out = simulate(params, prof, 1000)
+    assert np.max(np.abs(out[:, 0] - ref[:, 0])) < 1e-6
+
+
+def test_bristle_bound_over_a_long_random_torque_run():
+    rng = np.random.default_rng(7)
+    plant = BallScrewPlant(PlantParams(z0=0.5 * 0.11 / 86.4), DT)
+    bound = plant.params.T_s / plant.params.sigma_0
+    torques = np.repeat(rng.normal(0.0, 0.15, 2000), 10)  # 20 s, a new level every 10 ms
+    for u in torques:
+        plant.step(float(u), DT)
+        assert abs(plant.z) <= bound
+
+
+def test_constant_torque_below_breakaway_sticks():
+    # below T_s the mass deflects the bristles and comes to rest with sigma_0 z = u
+    # (the step's overshoot lets the bristles creep, so q settles a little beyond z)
+    plant = BallScrewPlant(IDEAL, DT)
+    u = 0.05
+    for _ in range(20000):
+        plant.step(u, DT)
+    assert plant.q_dot == pytest.approx(0.0, abs=1e-9)
+    assert plant.z == pytest.approx(u / plant.params.sigma_0, rel=1e-6)
+    assert plant.T_f == pytest.approx(u, rel=1e-6)
+    assert 0.0 < plant.q < 3 * u / plant.params.sigma_0
+
+
+def test_dac_quantization_and_saturation():
+    plant = BallScrewPlant(PlantParams(), DT)
+    lsb = plant.actuator.params.lsb_torque
+    assert lsb == pytest.approx(3.984375e-3, rel=1e-12)  # 20 V / 4096 * 2.72 A/V * 0.3 N.m/A
+    rng = np.random.default_rng(3)
+    for u in rng.uniform(-12.0, 12.0, 2000):
+        u_a = plant.actuator.apply(float(u))
+        assert abs(u_a / lsb - round(u_a / lsb)) < 1e-9  # a whole number of DAC steps
+        assert -8.16 - 1e-12 <= u_a <= 8.16 - lsb + 1e-12  # offset binary: -FS .. FS - 1 LSB
+        if abs(u) < 8.0:
+            assert abs(u_a - u) <= 0.5 * lsb + 1e-12
+    assert plant.actuator.apply(100.0) == pytest.approx(8.16 - lsb, rel=1e-12)
+    assert plant.actuator.apply(-100.0) == pytest.approx(-8.16, rel=1e-12)
+    ideal = BallScrewPlant(IDEAL, DT)
+    assert ideal.actuator.apply(0.123456789) == pytest.approx(0.123456789, rel=1e-15)
+    assert ideal.actuator.apply(9.0) == pytest.approx(8.16, rel=1e-15)
+
+
+def test_encoder_positions_are_whole_counts():
+    plant = BallScrewPlant(PlantParams(), DT)
+    delta = 2 * math.pi / 40000
+    for k in range(3000):
+        m = plant.step(0.3 * math.sin(2 * math.pi * k * DT), DT)
+        c = m.q / delta
+        assert abs(c - round(c)) < 1e-6
+        assert plant.q - delta <= m.q + 1e-12 and m.q <= plant.q + 1e-12  # floor quantizer
+
+
+def test_encoder_counter_wrap_is_undone():
+    # a 16-bit counter wraps every 65536 counts (1.64 rev); spin 5 revolutions each way
+    params = PlantParams(counter_bits=17, counts_per_rev=40000, dac_bits=0)
+    wrapped = BallScrewPlant(params.replace(counter_bits=17), DT)
+    wide = BallScrewPlant(params.replace(counter_bits=64), DT)
+    seen_wrap = False
+    for k in range(30000):
+        u = 2.0 if k < 15000 else -2.0
+        a, b = wrapped.step(u, DT), wide.step(u, DT)
+        assert a.q == b.q
+        seen_wrap |= wrapped.encoder.register(wrapped.q) < wrapped.unwrapper.count
+    assert seen_wrap and abs(wide.q) > 2 * math.pi * 5 / 2
+
+
+def test_ideal_sensing_passes_the_true_signals():
+    plant = BallScrewPlant(IDEAL, DT)
+    for k in range(500):
+        m = plant.step(0.3, DT)
+        assert (m.q, m.q_dot) == (plant.q, plant.q_dot)
+
+
+def test_variation_parameters():
+    base = PlantParams()
+    f = base.replace(friction_scale=1.4).friction()
+    assert (f.T_c, f.T_s, f.sigma_0, f.sigma_1, f.sigma_2) == pytest.approx(
+        (0.088 * 1.4, 0.11 * 1.4, 86.4 * 1.4, 4.7 * 1.4, 0.01 * 1.4), rel=1e-15)
+    s3 = base.replace(T_c_scale=1.3, T_s_scale=1.3, sigma_2_scale=2.0).friction()
+    assert (s3.T_c, s3.T_s, s3.sigma_2, s3.sigma_0) == pytest.approx((0.1144, 0.143, 0.02, 86.4), rel=1e-12)
+    drift = base.replace(drift_amplitude=0.2, drift_time_constant=50.0)
+    assert drift.friction(0.0).T_c == pytest.approx(0.088, rel=1e-15)
+    assert drift.friction(50.0).T_c == pytest.approx(0.088 * (1 + 0.2 * (1 - math.exp(-1))), rel=1e-12)
+    plant = BallScrewPlant(base.replace(ripple_amplitude=0.02, load_torque=0.05, load_time=0.5), DT)
+    assert plant.disturbance(0.4, 0.3) == pytest.approx(0.02 * math.sin(4 * 0.3), rel=1e-15)
+    assert plant.disturbance(0.5, 0.3) == pytest.approx(0.02 * math.sin(4 * 0.3) + 0.05, rel=1e-15)
+
+
+def test_extra_inertia_slows_acceleration():
+    # free acceleration well above the friction level: q'' ~ (u - T_c) / (J + J_load)
+    accel = []
+    for J_load in (0.0, 0.246):
+        plant = BallScrewPlant(IDEAL.replace(J_load=J_load), DT)
+        for _ in range(200):
+            plant.step(3.0, DT)
+        accel.append(plant.q_dot / 0.2)
+    assert accel[0] / accel[1] == pytest.approx(2.0, rel=0.01)
+
+
+def test_state_round_trip_is_bit_identical():
+    plant = BallScrewPlant(PlantParams(), DT)
+    for k in range(300):
+        plant.step(0.2 * math.sin(k * 0.01), DT)
+    saved = plant.state()
+    first = [plant.step(0.15, DT) for _ in range(100)]
+    plant.load_state(saved)
+    again = [plant.step(0.15, DT) for _ in range(100)]
+    assert first == again
+
+
+def test_nan_torque_is_refused():
+    plant = BallScrewPlant(PlantParams(), DT)
+    with pytest.raises(InputError, match="u = nan"):
+        plant.step(math.nan, DT)
