@@ -11,7 +11,15 @@ class UsageError(Exception):
 
 
 class CosimError(Exception):
-    """A co-simulation failed while running (an FMU returned an error, a rig stopped)."""
+    """A co-simulation failed while running (an FMU returned an error, a rig stopped).
+
+    ``result`` holds what was recorded up to the failure, ``stats`` the run statistics.
+    """
+
+    def __init__(self, message: str, result=None, stats=None):
+        super().__init__(message)
+        self.result = result
+        self.stats = stats
 
 
 __all__ = ["UsageError", "CosimError", "ModelError"]

@@ -135,7 +135,7 @@ def test_encoder_positions_are_whole_counts():
         m = plant.step(0.3 * math.sin(2 * math.pi * k * DT), DT)
         c = m.q / delta
         assert abs(c - round(c)) < 1e-6
-        assert plant.q - delta <= m.q + 1e-12 and m.q <= plant.q + 1e-12  # floor quantizer
+        assert -0.5 * delta - 1e-12 <= m.q - plant.q <= 0.5 * delta + 1e-12  # centred quantizer
 
 
 def test_encoder_counter_wrap_is_undone():

@@ -10,8 +10,13 @@ one LSB = 2 v_max / 2^n volts, so full scale is -v_max .. v_max - 1 LSB (for 12 
 and 10 V: 4.88 mV, i.e. 3.98 mN.m; 8.16 N.m). dac_bits = 0 makes the DAC ideal
 (only the clamp stays).
 
-Encoder: an incremental encoder with x4 decoding counts edges; the count is
-floor(q / delta) with delta = 2 pi / counts_per_rev. The counter register has
+Encoder: an incremental encoder with x4 decoding counts edges, delta = 2 pi /
+counts_per_rev apart. The plant's zero angle is placed at the centre of count 0 (the
+edges sit at (n + 1/2) delta), so count = floor(q / delta + 1/2) and the reading
+count * delta has an error uniform in [-delta/2, delta/2) with no bias. (With edges at
+n delta, the reading would sit delta/2 below the true position on average: 7.9e-5 rad
+at 40000 counts/rev, as large as the tracking errors the benchmark compares.) The
+counter register has
 counter_bits bits and wraps; :class:`CounterUnwrapper` (shared with the hardware
 adapter) turns successive register readings back into an unbounded count.
 counts_per_rev = 0 makes the encoder ideal (the true position passes through).
@@ -115,8 +120,8 @@ class Encoder:
         self._modulus = 1 << params.counter_bits
 
     def count(self, q: float) -> int:
-        """Unbounded count for position q (rad): floor(q / delta)."""
-        return math.floor(q / self._delta)
+        """Unbounded count for position q (rad): floor(q / delta + 1/2)."""
+        return math.floor(q / self._delta + 0.5)
 
     def register(self, q: float) -> int:
         """The counter register's value (unsigned, wrapped) for position q."""

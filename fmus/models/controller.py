@@ -1,0 +1,249 @@
+"""Adaptive back-stepping controller with dual friction observer (paper eqs. 7-40).
+
+With h(v) = |v| / g(v) (nominal g), alpha_3 = sigma_0 alpha_1, alpha_4 = alpha_1 + alpha_2
+(DESIGN.md section 2; the OCR's garbled hats and dots read consistently with the
+Lyapunov derivation, which tests/test_controller.py checks numerically):
+
+    y_1 = q - q_d              a_1 = q_d' - k_1 y_1          y_2 = q' - a_1
+    a_1' = q_d'' - k_1 (q' - q_d')
+    z0_hat' = q' - sigma_0 h z0_hat + eta_0          eta_0 = -y_2 / J
+    z1_hat' = q' - sigma_0 h z1_hat + eta_1          eta_1 =  y_2 h / J
+    u = J (-y_1 - k_2 y_2 + a_1') + alpha0_hat z0_hat - alpha3_hat h z1_hat
+          + alpha4_hat q' + T_d_hat + E_hat
+    alpha0_hat' = -(gamma_0/J) y_2 z0_hat
+    alpha3_hat' =  (gamma_3/J) y_2 h z1_hat
+    alpha4_hat' = -(gamma_4/J) y_2 q'
+    E_hat'      = -rho y_2 / J
+
+Modes: AB (0) keeps only the adaptive viscous term alpha4_hat q'; ABFO (1) adds the
+dual observer and its laws; ABFORO (2) adds T_d_hat (from the RNN) and E_hat. ORACLE
+(3) is the same law with every estimate replaced by the truth: the plant's bristle state
+(input z_ff) in place of both z_hat, the true alphas (set the nominal model to the
+plant's true parameters) and the true disturbance (input T_d_ff) in place of
+T_d_hat + E_hat, without adaptation. It keeps the law's alpha4 q' term on the measured
+velocity, so it injects the same velocity-estimate noise as the other modes: what is
+left is the floor that perfect estimates reach with the same sensing.
+
+Discretization for a fixed control step T (inputs sampled at t_n, held over the step):
+u_n is computed from the state and the inputs at t_n; then the observers advance
+exactly (linear in z_hat with rate sigma_0 h up to ~1000 1/s, so no forward Euler:
+z_hat(T) = z_hat + (drive - r z_hat) T phi1(r T)), and the slow adaptive laws advance
+by one explicit step followed by projection onto their ranges. While the command
+saturates, the adaptive laws and E_hat are frozen (conditional integration), so they
+do not wind up.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+from .errors import InputError, ParameterError
+from .friction import phi1, stribeck
+from .params import Params, param
+
+__all__ = ["ControllerParams", "BacksteppingController", "ControllerInputs", "ControllerOutputs",
+           "AB", "ABFO", "ABFORO", "ORACLE", "MODE_NAMES"]
+
+AB, ABFO, ABFORO, ORACLE = 0, 1, 2, 3
+MODE_NAMES = {AB: "AB", ABFO: "ABFO", ABFORO: "ABFORO", ORACLE: "oracle"}
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerParams(Params):
+    mode: int = param(ABFO, "1", "0 AB, 1 ABFO, 2 ABFORO, 3 oracle (true friction fed forward)", ge=0, le=3, integer=True)
+    # nominal model (what the controller is told; defaults: paper Table 1, sigma_2 ours)
+    J: float = param(0.246, "kg.m2", "nominal inertia", gt=0.0)
+    T_c: float = param(0.088, "N.m", "nominal Coulomb torque (in h)", gt=0.0)
+    T_s: float = param(0.11, "N.m", "nominal static torque (in h)", gt=0.0)
+    q_dot_s: float = param(0.056, "rad/s", "nominal Stribeck velocity (in h)", gt=0.0)
+    sigma_0: float = param(86.4, "N.m/rad", "nominal bristle stiffness (in the observers)", gt=0.0)
+    sigma_1: float = param(4.7, "N.m.s/rad", "nominal bristle damping (initial alpha3_hat, alpha4_hat)", ge=0.0)
+    sigma_2: float = param(0.01, "N.m.s/rad", "nominal viscous friction (initial alpha4_hat)", ge=0.0)
+    # gains
+    k_1: float = param(20.0, "1/s", "back-stepping gain of step 1", gt=0.0)
+    k_2: float = param(40.0, "1/s", "back-stepping gain of step 2", gt=0.0)
+    gamma_0: float = param(2e5, "N.m.kg.m2/(rad2.s)", "adaptation gain of alpha0_hat", ge=0.0)
+    gamma_3: float = param(2e7, "N.m.kg.m2.s/(rad2)", "adaptation gain of alpha3_hat", ge=0.0)
+    gamma_4: float = param(500.0, "N.m.kg.m2/rad2", "adaptation gain of alpha4_hat", ge=0.0)
+    rho: float = param(5.0, "N.m.kg.m2/rad", "adaptation gain of E_hat", ge=0.0)
+    # initial estimates: NaN-free defaults derived from the nominal model when negative
+    alpha0_hat_0: float = param(-1.0, "N.m/rad", "initial alpha0_hat; < 0 means sigma_0")
+    alpha3_hat_0: float = param(-1.0, "N.m.s/rad2", "initial alpha3_hat; < 0 means sigma_0 sigma_1")
+    alpha4_hat_0: float = param(-1.0, "N.m.s/rad", "initial alpha4_hat; < 0 means sigma_1 + sigma_2 (AB: sigma_2)")
+    E_hat_0: float = param(0.0, "N.m", "initial E_hat")
+    z0_hat_0: float = param(0.0, "rad", "initial z0_hat")
+    z1_hat_0: float = param(0.0, "rad", "initial z1_hat")
+    # projection ranges, relative to the nominal values (stiffness stays positive)
+    alpha0_range: float = param(5.0, "1", "alpha0_hat kept in [nominal/r, nominal*r]", ge=1.0)
+    alpha3_range: float = param(5.0, "1", "alpha3_hat kept in [0, nominal*r]", ge=1.0)
+    alpha4_range: float = param(5.0, "1", "alpha4_hat kept in [0, nominal*r] (AB: [0, (sigma_1+sigma_2) r])", ge=1.0)
+    E_max: float = param(1.0, "N.m", "E_hat kept in [-E_max, E_max]", ge=0.0)
+    # actuator
+    u_max: float = param(8.16, "N.m", "torque command saturation (actuator full scale)", gt=0.0)
+
+    def _check_relations(self) -> None:
+        if self.T_s < self.T_c:
+            raise ParameterError(f"ControllerParams.T_s = {self.T_s:g} N.m is below T_c = {self.T_c:g} N.m")
+
+    # derived nominal values -------------------------------------------------
+    @property
+    def alpha0_nominal(self) -> float:
+        return self.sigma_0
+
+    @property
+    def alpha3_nominal(self) -> float:
+        return self.sigma_0 * self.sigma_1
+
+    @property
+    def alpha4_nominal(self) -> float:
+        return self.sigma_1 + self.sigma_2
+
+    def initial_estimates(self) -> tuple[float, float, float]:
+        a0 = self.alpha0_hat_0 if self.alpha0_hat_0 >= 0 else self.alpha0_nominal
+        a3 = self.alpha3_hat_0 if self.alpha3_hat_0 >= 0 else self.alpha3_nominal
+        if self.alpha4_hat_0 >= 0:
+            a4 = self.alpha4_hat_0
+        else:
+            a4 = self.sigma_2 if self.mode == AB else self.alpha4_nominal
+        return a0, a3, a4
+
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        return {
+            "alpha0_hat": (self.alpha0_nominal / self.alpha0_range, self.alpha0_nominal * self.alpha0_range),
+            "alpha3_hat": (0.0, self.alpha3_nominal * self.alpha3_range),
+            "alpha4_hat": (0.0, self.alpha4_nominal * self.alpha4_range),
+            "E_hat": (-self.E_max, self.E_max),
+        }
+
+
+class ControllerInputs(NamedTuple):
+    q_d: float
+    q_d_dot: float
+    q_d_ddot: float
+    q: float
+    q_dot: float
+    T_d_hat: float = 0.0
+    z_ff: float = 0.0
+    T_d_ff: float = 0.0
+
+
+class ControllerOutputs(NamedTuple):
+    u: float            # N.m, saturated torque command
+    u_unsat: float      # N.m, before saturation
+    y_1: float          # rad
+    y_2: float          # rad/s
+    h: float            # s/rad... |q'|/g, in 1/N.m * rad/s
+    T_f_hat: float      # N.m, the friction compensation the controller applies
+
+
+class BacksteppingController:
+    """The control law and its estimators as a discrete-time system.
+
+    State (public): z0_hat, z1_hat, alpha0_hat, alpha3_hat, alpha4_hat, E_hat.
+    """
+
+    def __init__(self, params: ControllerParams = ControllerParams()):
+        self.params = params
+        self._bounds = params.bounds()
+        self.reset()
+
+    def reset(self) -> None:
+        p = self.params
+        self.z0_hat, self.z1_hat = p.z0_hat_0, p.z1_hat_0
+        self.alpha0_hat, self.alpha3_hat, self.alpha4_hat = p.initial_estimates()
+        self.E_hat = p.E_hat_0
+        self.saturated = False
+
+    def state(self) -> dict:
+        return {k: getattr(self, k) for k in ("z0_hat", "z1_hat", "alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat", "saturated")}
+
+    def load_state(self, state: dict) -> None:
+        for k in ("z0_hat", "z1_hat", "alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat"):
+            setattr(self, k, float(state[k]))
+        self.saturated = bool(state["saturated"])
+
+    def h(self, v: float) -> float:
+        """h(v) = |v| / g(v) with the nominal g, in s/(rad) * rad/s / N.m = 1/N.m * rad/s."""
+        p = self.params
+        return abs(v) / stribeck(v, p.T_c, p.T_s, p.q_dot_s)
+
+    def output(self, x: ControllerInputs) -> ControllerOutputs:
+        """u at the current sample from the current state and inputs (no state change)."""
+        for name, value in zip(ControllerInputs._fields, x):
+            if not math.isfinite(value):
+                raise InputError(f"controller input {name} = {value} is not finite")
+        p = self.params
+        y_1 = x.q - x.q_d
+        a_1 = x.q_d_dot - p.k_1 * y_1
+        y_2 = x.q_dot - a_1
+        a_1_dot = x.q_d_ddot - p.k_1 * (x.q_dot - x.q_d_dot)
+        h = self.h(x.q_dot)
+        u_bs = p.J * (-y_1 - p.k_2 * y_2 + a_1_dot)
+        mode = p.mode
+        if mode == ORACLE:
+            T_f_hat = (p.alpha0_nominal * x.z_ff - p.alpha3_nominal * h * x.z_ff
+                       + p.alpha4_nominal * x.q_dot)
+            extra = x.T_d_ff
+        else:
+            T_f_hat = self.alpha4_hat * x.q_dot
+            if mode != AB:
+                T_f_hat += self.alpha0_hat * self.z0_hat - self.alpha3_hat * h * self.z1_hat
+            extra = x.T_d_hat + self.E_hat if mode == ABFORO else 0.0
+        u_unsat = u_bs + T_f_hat + extra
+        u = min(max(u_unsat, -p.u_max), p.u_max)
+        return ControllerOutputs(u, u_unsat, y_1, y_2, h, T_f_hat)
+
+    def rates(self, x: ControllerInputs, out: ControllerOutputs) -> dict[str, float]:
+        """Right-hand sides of the estimators at the current sample.
+
+        The observers' linear decay (sigma_0 h z_hat) is left out of ``z0_hat_drive``
+        and ``z1_hat_drive``; :meth:`update` integrates it exactly.
+        """
+        p = self.params
+        J, y_2, h = p.J, out.y_2, out.h
+        eta_0 = -y_2 / J                      # eq. 37
+        eta_1 = y_2 * h / J                   # eq. 38
+        return {
+            "z0_hat_drive": x.q_dot + eta_0,  # eq. 13 without -sigma_0 h z0_hat
+            "z1_hat_drive": x.q_dot + eta_1,  # eq. 14 without -sigma_0 h z1_hat
+            "alpha0_hat": -(p.gamma_0 / J) * y_2 * self.z0_hat,       # eq. 34
+            "alpha3_hat": (p.gamma_3 / J) * y_2 * h * self.z1_hat,    # eq. 35
+            "alpha4_hat": -(p.gamma_4 / J) * y_2 * x.q_dot,           # eq. 36
+            "E_hat": -p.rho * y_2 / J,                                # eq. 39
+        }
+
+    def update(self, x: ControllerInputs, out: ControllerOutputs, dt: float) -> None:
+        """Advance the estimators over dt with the inputs held (zero-order hold)."""
+        p = self.params
+        mode = p.mode
+        if mode == ORACLE:
+            return
+        r = self.rates(x, out)
+        self.saturated = out.u != out.u_unsat
+        adapt = not self.saturated
+        if mode != AB:
+            decay = p.sigma_0 * out.h * dt
+            f = dt * phi1(decay)
+            self.z0_hat += (r["z0_hat_drive"] - p.sigma_0 * out.h * self.z0_hat) * f
+            self.z1_hat += (r["z1_hat_drive"] - p.sigma_0 * out.h * self.z1_hat) * f
+        if not adapt:
+            return
+        b = self._bounds
+        if mode != AB:
+            self.alpha0_hat = _clip(self.alpha0_hat + dt * r["alpha0_hat"], b["alpha0_hat"])
+            self.alpha3_hat = _clip(self.alpha3_hat + dt * r["alpha3_hat"], b["alpha3_hat"])
+        self.alpha4_hat = _clip(self.alpha4_hat + dt * r["alpha4_hat"], b["alpha4_hat"])
+        if mode == ABFORO:
+            self.E_hat = _clip(self.E_hat + dt * r["E_hat"], b["E_hat"])
+
+    def step(self, x: ControllerInputs, dt: float) -> ControllerOutputs:
+        """Output at the current sample, then advance over dt: the runner's one call."""
+        out = self.output(x)
+        self.update(x, out, dt)
+        return out
+
+
+def _clip(value: float, bounds: tuple[float, float]) -> float:
+    lo, hi = bounds
+    return lo if value < lo else hi if value > hi else value

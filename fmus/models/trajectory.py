@@ -1,0 +1,97 @@
+"""Reference trajectories with their first two derivatives.
+
+Shapes: 0 sine, 1 multisine (Schroeder phases, low crest factor), 2 smooth
+point-to-point (minimum-jerk moves back and forth with dwell). The benchmark's
+references R1-R3 (DESIGN.md section 6) are sines, listed in :data:`REFERENCES`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+from .errors import ParameterError
+from .params import Params, param
+
+__all__ = ["TrajectoryParams", "Trajectory", "Reference", "REFERENCES", "SINE", "MULTISINE", "POINT_TO_POINT"]
+
+SINE, MULTISINE, POINT_TO_POINT = 0, 1, 2
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryParams(Params):
+    shape: int = param(SINE, "1", "0 sine, 1 multisine, 2 smooth point-to-point", ge=0, le=2, integer=True)
+    amplitude: float = param(0.05, "rad", "sine/multisine amplitude; point-to-point stroke", ge=0.0, le=1e4)
+    frequency: float = param(0.2, "Hz", "sine frequency; multisine base; point-to-point cycles per second", gt=0.0, le=1e3)
+    offset: float = param(0.0, "rad", "constant added to q_d")
+    phase: float = param(0.0, "rad", "sine phase")
+    n_tones: int = param(3, "1", "multisine: number of tones at k * frequency", ge=1, le=100, integer=True)
+    move_fraction: float = param(0.4, "1", "point-to-point: share of each half period spent moving", gt=0.0, le=1.0)
+
+    def _check_relations(self) -> None:
+        if self.shape == POINT_TO_POINT and self.move_fraction <= 0.0:
+            raise ParameterError("TrajectoryParams.move_fraction must be positive for point-to-point moves")
+
+
+class Reference(NamedTuple):
+    q_d: float       # rad
+    q_d_dot: float   # rad/s
+    q_d_ddot: float  # rad/s^2
+
+
+#: The benchmark references of DESIGN.md section 6.
+REFERENCES: dict[str, TrajectoryParams] = {
+    "R1": TrajectoryParams(shape=SINE, amplitude=0.05, frequency=0.2),   # 0.05 sin(2 pi 0.2 t)
+    "R2": TrajectoryParams(shape=SINE, amplitude=0.2, frequency=0.25),   # 0.2 sin(2 pi 0.25 t)
+    "R3": TrajectoryParams(shape=SINE, amplitude=0.5, frequency=0.5),    # 0.5 sin(pi t)
+}
+
+
+class Trajectory:
+    """q_d(t) and its derivatives; stateless, so any time can be evaluated."""
+
+    def __init__(self, params: TrajectoryParams = TrajectoryParams()):
+        self.params = params
+
+    def __call__(self, t: float) -> Reference:
+        p = self.params
+        if p.shape == SINE:
+            w = 2 * math.pi * p.frequency
+            s, c = math.sin(w * t + p.phase), math.cos(w * t + p.phase)
+            return Reference(p.offset + p.amplitude * s, p.amplitude * w * c, -p.amplitude * w * w * s)
+        if p.shape == MULTISINE:
+            return self._multisine(t)
+        return self._point_to_point(t)
+
+    def _multisine(self, t: float) -> Reference:
+        p = self.params
+        n = p.n_tones
+        a = p.amplitude / n
+        q = qd = qdd = 0.0
+        for k in range(1, n + 1):
+            w = 2 * math.pi * p.frequency * k
+            ph = -math.pi * k * (k - 1) / n  # Schroeder phases
+            s, c = math.sin(w * t + ph), math.cos(w * t + ph)
+            q += a * s
+            qd += a * w * c
+            qdd -= a * w * w * s
+        return Reference(p.offset + q, qd, qdd)
+
+    def _point_to_point(self, t: float) -> Reference:
+        # period 1/frequency: move up by `amplitude`, dwell, move back, dwell
+        p = self.params
+        half = 0.5 / p.frequency
+        T = p.move_fraction * half
+        tau = t % (2 * half)
+        sign, start = 1.0, 0.0
+        if tau >= half:
+            tau -= half
+            sign, start = -1.0, p.amplitude
+        if tau >= T:
+            return Reference(p.offset + start + sign * p.amplitude, 0.0, 0.0)
+        s = tau / T  # minimum jerk: 10 s^3 - 15 s^4 + 6 s^5
+        pos = s**3 * (10 - 15 * s + 6 * s * s)
+        vel = 30 * s * s * (1 - s) ** 2 / T
+        acc = 60 * s * (1 - s) * (1 - 2 * s) / (T * T)
+        A = sign * p.amplitude
+        return Reference(p.offset + start + A * pos, A * vel, A * acc)

@@ -1,0 +1,139 @@
+"""The one small interface through which the master knows its components.
+
+An FMU (through fmpy), an in-process model (a :class:`fmus.models.blocks.Block`) and the
+hardware adapter all implement :class:`Component`, so a system can swap one for another
+by configuration and the master has one loop for all of them.
+"""
+from __future__ import annotations
+
+import json
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+from fmus.models.blocks import BLOCKS, Block
+from fmus.models.errors import ModelError
+
+from .errors import CosimError, UsageError
+
+
+@dataclass(frozen=True)
+class VariableInfo:
+    name: str
+    causality: str  # parameter | input | output | local ...
+    type: str  # Real | Integer | Boolean | String
+    unit: str = ""
+    start: Any = None
+    depends_on: tuple[str, ...] | None = None  # outputs; None when not declared (assume all inputs)
+    description: str = ""
+
+
+class Component(ABC):
+    """A co-simulation unit with named variables and a fixed-step do_step."""
+
+    name: str
+    variables: dict[str, VariableInfo]
+
+    def inputs(self) -> list[str]:
+        return [n for n, v in self.variables.items() if v.causality == "input"]
+
+    def outputs(self) -> list[str]:
+        return [n for n, v in self.variables.items() if v.causality == "output"]
+
+    def dependencies(self, output: str) -> tuple[str, ...]:
+        """Inputs the output depends on directly (all inputs when the component does not say)."""
+        deps = self.variables[output].depends_on
+        return tuple(self.inputs()) if deps is None else deps
+
+    def check_names(self, names: Sequence[str], causalities: Sequence[str] | None = None) -> None:
+        for n in names:
+            v = self.variables.get(n)
+            if v is None:
+                raise UsageError(f"component {self.name!r} has no variable {n!r}; "
+                                 f"known: {', '.join(sorted(self.variables))}")
+            if causalities and v.causality not in causalities:
+                raise UsageError(f"{self.name}.{n} is a {v.causality}; expected {' or '.join(causalities)}")
+
+    @abstractmethod
+    def set_start_values(self, values: dict[str, Any]) -> None:
+        """Parameters and start values, before initialization."""
+
+    @abstractmethod
+    def initialize(self, start_time: float, stop_time: float | None) -> None: ...
+
+    @abstractmethod
+    def refs(self, names: Sequence[str]) -> Any:
+        """An opaque handle for a list of variable names, for fast get/set."""
+
+    @abstractmethod
+    def get(self, refs: Any) -> list[float]: ...
+
+    @abstractmethod
+    def set(self, refs: Any, values: Sequence[float]) -> None: ...
+
+    @abstractmethod
+    def do_step(self, t: float, dt: float) -> None: ...
+
+    def get_state(self) -> Any:
+        raise CosimError(f"component {self.name!r} cannot save its state")
+
+    def set_state(self, state: Any) -> None:
+        raise CosimError(f"component {self.name!r} cannot restore a state")
+
+    def close(self) -> None:
+        """Terminate and free; safe to call twice."""
+
+
+class BlockComponent(Component):
+    """An in-process model: the same Block the FMU slave wraps, without FMI."""
+
+    def __init__(self, name: str, block: Block | str):
+        if isinstance(block, str):
+            try:
+                block = BLOCKS[block]()
+            except KeyError:
+                raise UsageError(f"unknown model {block!r}; known: {', '.join(BLOCKS)}") from None
+        self.name = name
+        self.block = block
+        self.variables = {
+            v.name: VariableInfo(v.name, v.causality, v.type, v.unit, v.start,
+                                 v.depends_on if v.causality == "output" else None, v.description)
+            for v in block.variables()
+        }
+
+    def set_start_values(self, values: dict[str, Any]) -> None:
+        self.check_names(list(values), ("parameter", "input"))
+        for k, v in values.items():
+            if self.variables[k].type == "Integer":
+                if float(v) != int(float(v)):
+                    raise UsageError(f"{self.name}.{k} is an integer; got {v}")
+                v = int(float(v))
+            self.block.set(k, float(v) if self.variables[k].type == "Real" else v)
+
+    def initialize(self, start_time: float, stop_time: float | None) -> None:
+        try:
+            self.block.initialize(start_time)
+        except ModelError as exc:
+            raise UsageError(f"{self.name}: {exc}") from None
+
+    def refs(self, names: Sequence[str]) -> tuple[str, ...]:
+        self.check_names(names)
+        return tuple(names)
+
+    def get(self, refs):
+        get = self.block.get
+        return [get(n) for n in refs]
+
+    def set(self, refs, values):
+        s = self.block.set
+        for n, v in zip(refs, values):
+            s(n, v)
+
+    def do_step(self, t, dt):
+        self.block.do_step(t, dt)
+
+    def get_state(self):
+        return json.loads(json.dumps(self.block.state()))
+
+    def set_state(self, state):
+        self.block.load_state(state)

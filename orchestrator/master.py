@@ -1,0 +1,291 @@
+"""The fixed-step co-simulation master.
+
+One loop for every kind of component (FMUs through fmpy, in-process models, the
+hardware adapter). Each communication step n, at t_n:
+
+1. **exchange** outputs to inputs.
+   *gauss-seidel* (default): outputs are read in an order derived from the components'
+   declared output dependencies, each after the inputs it depends on were set, so a
+   direct-feedthrough output (the controller's u) is computed from inputs at t_n and no
+   connection adds delay. Outputs that do not depend on any connected input form stage
+   0, those depending only on stage-0 values stage 1, and so on; a cycle is an
+   algebraic loop and is reported with the variables that form it.
+   *jacobi*: standard fixed-step Jacobi: every connected output is sampled first (with
+   the inputs still holding the values of t_{n-1}), then every input is set.
+2. **record** the time and the selected variables (as exchanged).
+3. **do_step(t_n, h)** on every component, in the system's order.
+
+The final point t_N is exchanged and recorded without a step.
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Sequence
+
+import numpy as np
+
+from .components import Component
+from .errors import CosimError, UsageError
+from .recording import Recorder
+
+ALGORITHMS = ("gauss-seidel", "jacobi")
+
+
+@dataclass(frozen=True)
+class Connection:
+    src: str
+    src_var: str
+    dst: str
+    dst_var: str
+
+    @classmethod
+    def parse(cls, text: str) -> "Connection":
+        """``"plant.q -> controller.q"``."""
+        try:
+            a, b = (s.strip() for s in text.split("->"))
+            (s, sv), (d, dv) = a.split(".", 1), b.split(".", 1)
+        except ValueError:
+            raise UsageError(f"connection {text!r} is not 'comp.var -> comp.var'") from None
+        return cls(s, sv, d, dv)
+
+    def __str__(self) -> str:
+        return f"{self.src}.{self.src_var} -> {self.dst}.{self.dst_var}"
+
+
+class AlgebraicLoopError(UsageError):
+    """Connected direct-feedthrough outputs form a cycle."""
+
+
+@dataclass
+class _Stage:
+    gets: list[tuple[Component, object, list[tuple[str, str]]]] = field(default_factory=list)
+    sets: list[tuple[Component, object, list[int]]] = field(default_factory=list)
+
+
+@dataclass
+class RunStats:
+    steps: int = 0
+    wall_time: float = 0.0
+    interrupted: bool = False
+    error: str | None = None
+    realtime: dict | None = None
+
+
+class Master:
+    def __init__(self, components: Sequence[Component], connections: Iterable[Connection],
+                 step: float, algorithm: str = "gauss-seidel"):
+        if algorithm not in ALGORITHMS:
+            raise UsageError(f"unknown algorithm {algorithm!r}; use one of {', '.join(ALGORITHMS)}")
+        if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
+            raise UsageError(f"communication step {step} must be a positive number of seconds")
+        self.components = list(components)
+        self.by_name = {c.name: c for c in self.components}
+        if len(self.by_name) != len(self.components):
+            raise UsageError("two components have the same name")
+        self.connections = list(connections)
+        self.step = float(step)
+        self.algorithm = algorithm
+        self._check_connections()
+        self.stages = self._plan()
+
+    # -- planning --------------------------------------------------------------
+    def _check_connections(self) -> None:
+        driven: dict[tuple[str, str], Connection] = {}
+        for c in self.connections:
+            for comp, var, causality in ((c.src, c.src_var, "output"), (c.dst, c.dst_var, "input")):
+                if comp not in self.by_name:
+                    raise UsageError(f"connection {c}: no component {comp!r}; "
+                                     f"components: {', '.join(self.by_name)}")
+                self.by_name[comp].check_names([var], (causality,))
+            key = (c.dst, c.dst_var)
+            if key in driven:
+                raise UsageError(f"input {c.dst}.{c.dst_var} is driven twice: by {driven[key]} and {c}")
+            driven[key] = c
+
+    def _plan(self) -> list[_Stage]:
+        # the connected outputs, and for each the connected outputs it depends on
+        feeds: dict[tuple[str, str], list[tuple[str, str]]] = defaultdict(list)
+        source_of: dict[tuple[str, str], tuple[str, str]] = {}
+        for c in self.connections:
+            feeds[(c.src, c.src_var)].append((c.dst, c.dst_var))
+            source_of[(c.dst, c.dst_var)] = (c.src, c.src_var)
+        outputs = list(feeds)
+        if self.algorithm == "jacobi":
+            level = {o: 0 for o in outputs}
+        else:
+            deps = {
+                o: [source_of[(o[0], i)] for i in self.by_name[o[0]].dependencies(o[1]) if (o[0], i) in source_of]
+                for o in outputs
+            }
+            level = {}
+            remaining = dict(deps)
+            k = 0
+            while remaining:
+                ready = [o for o, d in remaining.items() if all(x in level for x in d)]
+                if not ready:
+                    raise AlgebraicLoopError(
+                        "algebraic loop between direct-feedthrough outputs: "
+                        + ", ".join(f"{o[0]}.{o[1]}" for o in _cycle(remaining))
+                        + "; break it with a component that has no direct feedthrough, or use --algorithm jacobi"
+                    )
+                for o in ready:
+                    level[o] = k
+                    del remaining[o]
+                k += 1
+        stages: list[_Stage] = []
+        for k in range(max(level.values(), default=-1) + 1):
+            st = _Stage()
+            outs = [o for o in outputs if level[o] == k]
+            slots: dict[tuple[str, str], int] = {}
+            for comp in self.components:
+                mine = [o for o in outs if o[0] == comp.name]
+                if mine:
+                    st.gets.append((comp, comp.refs([o[1] for o in mine]), mine))
+                    for o in mine:
+                        slots[o] = len(slots)
+            for comp in self.components:
+                targets = [(d, o) for o in outs for d in feeds[o] if d[0] == comp.name]
+                if targets:
+                    st.sets.append((comp, comp.refs([d[1] for d, _ in targets]), [slots[o] for _, o in targets]))
+            stages.append(st)
+        return stages
+
+    def describe(self) -> str:
+        lines = [f"algorithm {self.algorithm}, step {self.step:g} s"]
+        for k, st in enumerate(self.stages):
+            got = ", ".join(f"{c}.{v}" for _, _, outs in st.gets for c, v in outs)
+            lines.append(f"  stage {k}: {got}")
+        return "\n".join(lines)
+
+    # -- running ---------------------------------------------------------------
+    def initialize(self, start_time: float, stop_time: float | None,
+                   start_values: dict[str, dict[str, float]] | None = None) -> None:
+        start_values = start_values or {}
+        unknown = set(start_values) - set(self.by_name)
+        if unknown:
+            raise UsageError(f"no component {sorted(unknown)[0]!r}; components: {', '.join(self.by_name)}")
+        for comp in self.components:
+            comp.set_start_values(start_values.get(comp.name, {}))
+        for comp in self.components:
+            comp.initialize(start_time, stop_time)
+        self.time = start_time
+
+    def exchange(self, readers=None) -> list[float] | None:
+        """Move outputs to inputs; returns the recorded values (read as exchanged).
+
+        Gauss-Seidel records after the exchange (every value consistent at t_n); Jacobi
+        records what was sampled, before the inputs change.
+        """
+        recorded = None
+        for st in self.stages:
+            values: list[float] = []
+            for comp, refs, _ in st.gets:
+                values.extend(comp.get(refs))
+            if self.algorithm == "jacobi" and readers is not None:
+                recorded = self._read(readers)
+            for comp, refs, slots in st.sets:
+                comp.set(refs, [values[i] for i in slots])
+        if recorded is None and readers is not None:
+            recorded = self._read(readers)
+        return recorded
+
+    def run(self, start_time: float, stop_time: float, record: Sequence[str] | None = None,
+            csv_path=None, progress: Callable[[float], None] | None = None,
+            pacer=None) -> tuple[np.ndarray, RunStats]:
+        """Step from start_time to stop_time (after :meth:`initialize`).
+
+        ``record``: "comp.var" names (default: every output). Returns the recorded
+        structured array and run statistics; on Ctrl-C the rows so far are returned
+        (``stats.interrupted``), on a component failure a CosimError carries them.
+        """
+        if not (math.isfinite(stop_time) and stop_time >= start_time):
+            raise UsageError(f"stop time {stop_time} must be finite and not before the start time {start_time}")
+        names = list(record) if record is not None else [
+            f"{c.name}.{o}" for c in self.components for o in c.outputs()]
+        readers = self._readers(names)
+        recorder = Recorder(names, csv_path)
+        n = int(round((stop_time - start_time) / self.step))
+        if n < 1 and stop_time > start_time:
+            raise UsageError(f"stop time {stop_time} is shorter than one step ({self.step:g} s)")
+        stats = RunStats()
+        h = self.step
+        t0 = _time.perf_counter()
+        t = start_time
+        try:
+            if pacer is not None:
+                pacer.start(start_time)
+            for k in range(n):
+                t = start_time + k * h
+                recorder.append(t, self.exchange(readers))
+                if pacer is not None:
+                    pacer.wait(t)
+                for comp in self.components:
+                    comp.do_step(t, h)
+                stats.steps = k + 1
+                if progress is not None:
+                    progress(t + h)
+            t = start_time + n * h
+            recorder.append(t, self.exchange(readers))
+        except KeyboardInterrupt:
+            stats.interrupted = True
+        except CosimError as exc:
+            stats.error = f"at t = {t:.6g} s: {exc}"
+        except Exception as exc:  # a model error inside a component: keep what was recorded
+            stats.error = f"at t = {t:.6g} s: {type(exc).__name__}: {exc}"
+        finally:
+            recorder.close()
+            stats.wall_time = _time.perf_counter() - t0
+            if pacer is not None:
+                stats.realtime = pacer.report()
+        result = recorder.result()
+        if stats.error is not None:
+            raise CosimError(stats.error, result, stats)
+        return result, stats
+
+    def _readers(self, names: Sequence[str]):
+        per_comp: dict[str, list[str]] = defaultdict(list)
+        order = []
+        for full in names:
+            if "." not in full:
+                raise UsageError(f"recorded variable {full!r} is not 'component.variable'")
+            comp, var = full.split(".", 1)
+            if comp not in self.by_name:
+                raise UsageError(f"recorded variable {full!r}: no component {comp!r}")
+            self.by_name[comp].check_names([var])
+            per_comp[comp].append(var)
+            order.append((comp, len(per_comp[comp]) - 1))
+        groups = [(self.by_name[c], self.by_name[c].refs(v), c) for c, v in per_comp.items()]
+        offsets, o = {}, 0
+        for _, _, c in groups:
+            offsets[c] = o
+            o += len(per_comp[c])
+        perm = [offsets[c] + i for c, i in order]
+        return groups, perm
+
+    @staticmethod
+    def _read(readers) -> list[float]:
+        groups, perm = readers
+        values: list[float] = []
+        for comp, refs, _ in groups:
+            values.extend(comp.get(refs))
+        return [values[i] for i in perm]
+
+    def close(self) -> None:
+        for comp in self.components:
+            try:
+                comp.close()
+            except Exception:  # closing must not mask the original error
+                pass
+
+
+def _cycle(deps: dict) -> list:
+    """One cycle in a dependency graph with no ready node."""
+    node = next(iter(deps))
+    seen: list = []
+    while node not in seen:
+        seen.append(node)
+        node = next(d for d in deps[node] if d in deps)
+    return seen[seen.index(node):]

@@ -1,0 +1,182 @@
+"""The adaptive back-stepping controller: Lyapunov signs, convergence, bounds, observers."""
+import math
+
+import numpy as np
+import pytest
+
+from fmus.models import BallScrewPlant, PlantParams
+from fmus.models.controller import (
+    ABFO, ABFORO, BacksteppingController, ControllerInputs, ControllerParams,
+)
+from fmus.models.errors import InputError
+from fmus.models.trajectory import Trajectory, TrajectoryParams
+
+RATES = ["z0_hat_drive", "z1_hat_drive", "alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat"]
+
+
+class FlippedController(BacksteppingController):
+    """The controller with the sign of one law flipped (to show the test can fail)."""
+
+    flip: str | None = None
+
+    def rates(self, x, out):
+        r = super().rates(x, out)
+        if self.flip is not None:
+            if self.flip.endswith("drive"):  # flip eta: drive = q' + eta -> q' - eta
+                r[self.flip] = 2.0 * x.q_dot - r[self.flip]
+            else:
+                r[self.flip] = -r[self.flip]
+        return r
+
+
+def lyapunov_run(flip=None, dt=1e-4, T=4.0):
+    """Matched plant and controller, ideal sensing, constant T_d (so E is constant).
+
+    Returns V_4 (paper eq. 32) at every sample, with the true alphas
+    alpha_0 = sigma_0, alpha_3 = sigma_0 sigma_1, alpha_4 = sigma_1 + sigma_2 and
+    E = T_d - T_d_hat = T_d (T_d_hat = 0).
+    """
+    E = 0.02
+    pp = PlantParams(counts_per_rev=0, dac_bits=0, load_torque=E, max_substep=dt)
+    f = pp.friction()
+    a0, a3, a4 = f.sigma_0, f.sigma_0 * f.sigma_1, f.sigma_1 + f.sigma_2
+    cp = ControllerParams(mode=ABFORO, alpha0_hat_0=0.8 * a0, alpha3_hat_0=1.2 * a3, alpha4_hat_0=0.9 * a4)
+    ctrl = FlippedController(cp)
+    ctrl.flip = flip
+    plant = BallScrewPlant(pp, dt)
+    # q_d = 0.2 (1 - cos(pi t / 2)): starts at rest where the plant is, reverses at 2 s and 4 s
+    traj = Trajectory(TrajectoryParams(amplitude=0.2, frequency=0.25, offset=0.2, phase=-math.pi / 2))
+    V = np.empty(int(round(T / dt)))
+    for k in range(len(V)):
+        r = traj(k * dt)
+        x = ControllerInputs(r.q_d, r.q_d_dot, r.q_d_ddot, plant.q, plant.q_dot, 0.0)
+        out = ctrl.output(x)
+        if flip is None:
+            assert out.u == out.u_unsat  # no saturation: the pure laws
+        zt0, zt1 = plant.z - ctrl.z0_hat, plant.z - ctrl.z1_hat
+        V[k] = (0.5 * out.y_1**2 + 0.5 * out.y_2**2 + (ctrl.E_hat - E) ** 2 / (2 * cp.rho)
+                + 0.5 * a0 * zt0**2 + 0.5 * a3 * zt1**2
+                + (a0 - ctrl.alpha0_hat) ** 2 / (2 * cp.gamma_0)
+                + (a3 - ctrl.alpha3_hat) ** 2 / (2 * cp.gamma_3)
+                + (a4 - ctrl.alpha4_hat) ** 2 / (2 * cp.gamma_4))
+        ctrl.update(x, out, dt)
+        plant.step(out.u, dt)
+    return V
+
+
+def largest_rise(V):
+    """The largest amount V climbs above its running minimum."""
+    return float(np.max(V - np.minimum.accumulate(V)))
+
+
+def test_lyapunov_function_does_not_increase():
+    # the laws of DESIGN.md section 2 make dV_4/dt = -k1 y1^2 - k2 y2^2 - ... <= 0;
+    # discretized at 0.1 ms V_4 must not rise by more than 1e-5 of V_4(0) (measured 2.4e-7)
+    V = lyapunov_run()
+    assert V[-1] < 0.8 * V[0]  # measured 0.6: the parameter errors decay only with excitation
+    assert largest_rise(V) <= 1e-5 * V[0]
+
+
+@pytest.mark.parametrize("flip", RATES)
+def test_lyapunov_test_catches_each_flipped_sign(flip):
+    # with any one sign of eqs. 34-39 flipped, V_4 climbs by > 1e-2 of V_4(0)
+    # (measured: 0.022 for eta_0, the weakest, up to 205 for alpha3_hat)
+    V = lyapunov_run(flip)
+    assert largest_rise(V) > 1e-2 * V[0]
+
+
+def test_nominal_ideal_sensing_converges_with_bounded_estimates():
+    dt = 1e-3
+    plant = BallScrewPlant(PlantParams(counts_per_rev=0, dac_bits=0), dt)
+    cp = ControllerParams(mode=ABFO)
+    ctrl = BacksteppingController(cp)
+    traj = Trajectory(TrajectoryParams(amplitude=0.05, frequency=0.2))
+    err = []
+    bounds = cp.bounds()
+    for k in range(40000):
+        r = traj(k * dt)
+        out = ctrl.step(ControllerInputs(r.q_d, r.q_d_dot, r.q_d_ddot, plant.q, plant.q_dot), dt)
+        plant.step(out.u, dt)
+        err.append(plant.q - traj((k + 1) * dt).q_d)
+        for name, (lo, hi) in bounds.items():
+            assert lo <= getattr(ctrl, name) <= hi
+    err = np.abs(np.array(err))
+    early, late = err[:5000].max(), np.sqrt(np.mean(err[30000:] ** 2))
+    assert late < 1e-6  # rad; measured 2.5e-7
+    assert late < 0.01 * early
+
+
+def test_drift_300_s_keeps_everything_bounded():
+    # S3's lubrication change as a slow drift: T_c, T_s rise 30 % (60 s time constant),
+    # sigma_2 doubled; ABFORO with its reconstructed-error estimator, 40000 counts/rev
+    from orchestrator.runner import run_closed_loop
+
+    overrides = {"plant.drift_amplitude": 0.3, "plant.drift_time_constant": 60.0, "plant.sigma_2_scale": 2.0}
+    result, stats = run_closed_loop("S1", "R1", "ABFORO", stop_time=300.0, overrides=overrides)
+    assert stats.steps == 300000
+    for name in result.dtype.names:
+        assert np.all(np.isfinite(result[name])), name
+    cp = ControllerParams()
+    for name, (lo, hi) in cp.bounds().items():
+        values = result[f"controller.{name}"]
+        assert values.min() >= lo and values.max() <= hi, name
+    assert np.max(np.abs(result["controller.u"])) <= cp.u_max
+    # the drift is followed: the late error stays near the early one
+    t = result["time"]
+    e = result["plant.q_true"] - result["trajectory.q_d"]
+    early = np.sqrt(np.mean(e[(t > 20) & (t < 40)] ** 2))
+    late = np.sqrt(np.mean(e[t > 280] ** 2))
+    assert late < 2.0 * early
+
+
+@pytest.mark.parametrize("which", ["z0_hat", "z1_hat"])
+def test_each_observer_alone_converges_to_the_true_bristle_state(which):
+    # reference = the plant's own state, so y_2 = 0 and eta_0 = eta_1 = 0: each observer
+    # runs alone, z_tilde' = -sigma_0 h z_tilde; with the parameters known and the
+    # plant moving, z_hat -> z. Open-loop torque, ideal sensing, wrong initial z_hat.
+    dt = 2e-4
+    plant = BallScrewPlant(PlantParams(counts_per_rev=0, dac_bits=0), dt)
+    ctrl = BacksteppingController(ControllerParams(mode=ABFO, gamma_0=0.0, gamma_3=0.0, gamma_4=0.0,
+                                                   z0_hat_0=1e-3, z1_hat_0=-1e-3))
+    bound = 0.11 / 86.4
+    errs = []
+    for k in range(30000):
+        x = ControllerInputs(plant.q, plant.q_dot, 0.0, plant.q, plant.q_dot)
+        out = ctrl.output(x)
+        assert out.y_2 == 0.0
+        ctrl.update(x, out, dt)
+        plant.step(0.2 * math.sin(2 * math.pi * 0.5 * k * dt), dt)
+        errs.append(abs(getattr(ctrl, which) - plant.z))
+    assert errs[0] > 0.5 * bound
+    # the observer integrates the same ODE with the velocity held per step, so what is
+    # left is the step's discretization error: below 1 % of the bristle bound
+    assert max(errs[15000:]) < 0.01 * bound
+
+
+def test_saturation_freezes_adaptation():
+    ctrl = BacksteppingController(ControllerParams(mode=ABFORO, u_max=0.5))
+    before = ctrl.state()
+    x = ControllerInputs(q_d=1.0, q_d_dot=0.0, q_d_ddot=0.0, q=0.0, q_dot=0.0)
+    out = ctrl.step(x, 1e-3)
+    assert out.u == 0.5 and out.u_unsat > 0.5
+    after = ctrl.state()
+    for k in ("alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat"):
+        assert after[k] == before[k]
+
+
+def test_projection_keeps_estimates_in_range():
+    cp = ControllerParams(mode=ABFORO, gamma_0=1e12, gamma_3=1e14, gamma_4=1e9, rho=1e9)
+    ctrl = BacksteppingController(cp)
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        x = ControllerInputs(0.0, 0.0, 0.0, *rng.normal(0, [1e-3, 0.05]))
+        ctrl.step(x, 1e-3)
+        for name, (lo, hi) in cp.bounds().items():
+            assert lo <= getattr(ctrl, name) <= hi
+    assert cp.bounds()["alpha0_hat"][0] > 0  # positive stiffness
+
+
+def test_nan_input_is_refused():
+    ctrl = BacksteppingController()
+    with pytest.raises(InputError, match="q_dot = nan"):
+        ctrl.output(ControllerInputs(0, 0, 0, 0, math.nan))
