@@ -50,6 +50,11 @@ CONNECTIONS = [
     "plant.z -> controller.z_ff",
     "plant.T_d -> controller.T_d_ff",
     "controller.u -> plant.u",
+    "plant.q -> estimator.q",
+    "plant.q_dot -> estimator.q_dot",
+    "controller.u -> estimator.u",
+    "controller.T_f_hat -> estimator.T_f_hat",
+    "estimator.T_d_hat -> controller.T_d_hat",
 ]
 
 RECORD = [
@@ -57,6 +62,7 @@ RECORD = [
     "plant.T_f", "plant.T_d", "plant.u_applied", "controller.u", "controller.y_1", "controller.y_2",
     "controller.T_f_hat", "controller.z0_hat", "controller.z1_hat", "controller.alpha0_hat",
     "controller.alpha3_hat", "controller.alpha4_hat", "controller.E_hat",
+    "estimator.T_d_hat", "estimator.T_d_dob", "estimator.innovation",
 ]
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 from .errors import CosimError, UsageError
 from fmus.models.errors import ModelError
@@ -19,13 +20,121 @@ def _cmd_demo_plant(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_build(args: argparse.Namespace) -> int:
+    from fmus.build import build_all
+
+    from .systems import build_system
+
+    fmus = build_all(args.fmu_dir, force=args.force)
+    for f in fmus:
+        print(f"  {f}")
+    ssp = build_system(args.fmu_dir, args.system)
+    print(f"  {ssp}")
+    return 0
+
+
+def _overrides(items: list[str]) -> dict[str, float]:
+    from .api import parse_assignment
+
+    out = {}
+    for text in items or []:
+        comp, var, value = parse_assignment(text)
+        out[f"{comp}.{var}"] = value
+    return out
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .api import run_system
+    from .realtime import format_report
+
+    record = args.record.split(",") if args.record else None
+    result, info = run_system(
+        args.system, stop_time=args.stop_time, step=args.step, algorithm=args.algorithm,
+        parameter_sets=args.parameter_set or [], overrides=_overrides(args.set), record=record,
+        output=args.output, realtime=args.realtime, backend=args.backend,
+    )
+    print(f"{info['status']}: {info['steps']} steps of {info['step']:g} s in {info['wall_time_s']:.2f} s wall "
+          f"({info['algorithm']}, {info['backend']})")
+    if info.get("realtime"):
+        print(format_report(info["realtime"]))
+    if args.output:
+        print(f"wrote {args.output} and {Path(args.output).with_suffix('.meta.json')}")
+    return 130 if info["status"] == "interrupted" else 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from .compare import compare, format_table
+
+    scenarios = ["S1", "S2", "S3", "S4"] if args.scenario == "all" else [args.scenario]
+    if args.system == DEFAULT_SYSTEM and not Path(DEFAULT_SYSTEM).exists():
+        _cmd_build(argparse.Namespace(fmu_dir="fmus/dist", force=False, system=DEFAULT_SYSTEM))
+    results = compare(scenarios, args.reference, _overrides(args.set), args.out, args.system,
+                      backend=args.backend, stop_time=args.stop_time, jobs=args.jobs)
+    print(format_table(results))
+    print(f"\nreport: {Path(args.out) / 'report.md'}  (results: {Path(args.out) / 'results.json'})")
+    return 0
+
+
+DEFAULT_SYSTEM = "systems/ballscrew.ssp"
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text} must be a positive finite number")
+    return value
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports bad usage in one line (and exit status 2)."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="cosim",
         description="Ball-screw friction control as FMI co-simulation: build FMUs, run systems, "
         "reproduce the paper's comparison.",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    p = sub.add_parser("build", help="build the FMUs into fmus/dist/ and the system into systems/ballscrew.ssp")
+    p.add_argument("--fmu-dir", default="fmus/dist", help="where the FMUs go (default fmus/dist)")
+    p.add_argument("--system", default=DEFAULT_SYSTEM, help=f"system file to write (default {DEFAULT_SYSTEM})")
+    p.add_argument("--force", action="store_true", help="rebuild even when up to date")
+    p.set_defaults(func=_cmd_build)
+
+    p = sub.add_parser("run", help="run a system file (.ssp, SSP folder or .ssd) with the master")
+    p.add_argument("system", help="the system file")
+    p.add_argument("--stop-time", type=_positive_float, help="seconds (default: the system's DefaultExperiment)")
+    p.add_argument("--step", type=_positive_float, help="communication step in s (default: the system's, else 1 ms)")
+    p.add_argument("--set", action="append", metavar="COMP.VAR=VALUE", help="a parameter or start value (repeatable)")
+    p.add_argument("--parameter-set", action="append", metavar="NAME",
+                   help="apply a named parameter set of the system (repeatable), e.g. S2, R3, AB")
+    p.add_argument("--algorithm", choices=["gauss-seidel", "jacobi"], default="gauss-seidel")
+    p.add_argument("--realtime", nargs="?", const=1.0, type=_positive_float, metavar="RTF",
+                   help="pace to a real-time factor (default 1)")
+    p.add_argument("--output", metavar="OUT.csv", help="stream the recorded variables to a CSV (fmpy layout)")
+    p.add_argument("--record", metavar="A,B,..", help="comma-separated comp.var to record (default: all outputs)")
+    p.add_argument("--backend", choices=["fmu", "inprocess"], default="fmu",
+                   help="run the FMUs (default) or the same models in process")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("compare", help="the paper's comparison: AB, ABFO, ABFORO, oracle per scenario")
+    p.add_argument("--scenario", choices=["S1", "S2", "S3", "S4", "all"], default="all")
+    p.add_argument("--reference", choices=["R1", "R2", "R3"], default="R1")
+    p.add_argument("--set", action="append", metavar="COMP.VAR=VALUE", help="override for every run (repeatable)")
+    p.add_argument("--out", default="results/compare", help="output folder (default results/compare)")
+    p.add_argument("--system", default=DEFAULT_SYSTEM, help=f"system file (default {DEFAULT_SYSTEM})")
+    p.add_argument("--stop-time", type=_positive_float, default=40.0, help="seconds per run (default 40)")
+    p.add_argument("--jobs", type=int, help="parallel processes (default: one per core)")
+    p.add_argument("--backend", choices=["fmu", "inprocess"], default="fmu")
+    p.set_defaults(func=_cmd_compare)
+
     p = sub.add_parser("demo-plant", help="simulate the plant under a torque profile, print a summary, write a plot")
     p.add_argument("--out", default="results/plant", help="output folder (default: results/plant)")
     p.add_argument("--stop-time", type=float, default=10.0, help="seconds to simulate (default 10)")

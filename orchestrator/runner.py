@@ -16,7 +16,8 @@ from .benchmark import CONNECTIONS, RECORD, STEP, STOP_TIME, metrics, parameter_
 from .components import BlockComponent
 from .master import Connection, Master, RunStats
 
-COMPONENTS = {"trajectory": "Trajectory", "plant": "BallScrewPlant", "controller": "BacksteppingController"}
+COMPONENTS = {"trajectory": "Trajectory", "plant": "BallScrewPlant", "controller": "BacksteppingController",
+              "estimator": "DekfRnnEstimator"}
 
 
 def closed_loop_master(algorithm: str = "gauss-seidel", step: float = STEP,

@@ -40,7 +40,9 @@ def lyapunov_run(flip=None, dt=1e-4, T=4.0):
     pp = PlantParams(counts_per_rev=0, dac_bits=0, load_torque=E, max_substep=dt)
     f = pp.friction()
     a0, a3, a4 = f.sigma_0, f.sigma_0 * f.sigma_1, f.sigma_1 + f.sigma_2
-    cp = ControllerParams(mode=ABFORO, alpha0_hat_0=0.8 * a0, alpha3_hat_0=1.2 * a3, alpha4_hat_0=0.9 * a4)
+    # adaptation gains 10x the defaults, so that every law moves V_4 visibly in 4 s
+    cp = ControllerParams(mode=ABFORO, alpha0_hat_0=0.8 * a0, alpha3_hat_0=1.2 * a3, alpha4_hat_0=0.9 * a4,
+                          gamma_0=2e5, gamma_3=2e7, gamma_4=500.0)
     ctrl = FlippedController(cp)
     ctrl.flip = flip
     plant = BallScrewPlant(pp, dt)

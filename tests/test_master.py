@@ -59,8 +59,10 @@ def test_gauss_seidel_stages_follow_dependencies():
         for _, _, outs in st.gets:
             for c, v in outs:
                 stage_of[f"{c}.{v}"] = k
-    assert stage_of["plant.q"] == 0 and stage_of["trajectory.q_d"] == 0
-    assert stage_of["controller.u"] == 1, text
+    # state outputs first; the network's T_d_hat needs q and q_dot; u needs T_d_hat
+    assert stage_of["plant.q"] == 0 and stage_of["trajectory.q_d"] == 0, text
+    assert stage_of["estimator.T_d_hat"] == 1, text
+    assert stage_of["controller.u"] == 2 and stage_of["controller.T_f_hat"] == 1, text
 
 
 class _Echo(Block):

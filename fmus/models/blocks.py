@@ -19,11 +19,12 @@ from typing import Any, ClassVar
 
 from .controller import BacksteppingController, ControllerInputs, ControllerParams
 from .errors import InputError, ModelError, ParameterError, StateError
+from .estimator import DekfRnnEstimator, EstimatorParams
 from .params import Params
 from .plant import BallScrewPlant, PlantParams
 from .trajectory import Trajectory, TrajectoryParams
 
-__all__ = ["Variable", "Block", "TrajectoryBlock", "PlantBlock", "ControllerBlock", "BLOCKS"]
+__all__ = ["Variable", "Block", "TrajectoryBlock", "PlantBlock", "ControllerBlock", "EstimatorBlock", "BLOCKS"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +65,7 @@ class Block:
         self._lazy = {v.name for v in self.signals if v.causality == "output" and v.depends_on}
         self._dirty = True
         self.model: Any = None
+        self._model_params: dict | None = None  # the parameter values the model was built with
         self.time = 0.0
 
     # -- variable access -------------------------------------------------------
@@ -94,6 +96,7 @@ class Block:
         """Build the model from the parameters (raises ParameterError) and set outputs."""
         self.time = start_time
         self.model = self._build(self.params())
+        self._model_params = self._param_values()
         self._publish()
         self._dirty = True
 
@@ -111,18 +114,28 @@ class Block:
     def state(self) -> dict:
         """All internal state: variable values, time and the model's own state."""
         return {"block": self.model_identifier, "time": self.time, "values": dict(self.values),
+                "initialized": self.model is not None,
                 "model": self.model.state() if self.model is not None else None}
 
     def load_state(self, state: dict) -> None:
+        """Restore a :meth:`state`, also into a block that is not (or differently) initialized."""
         if state.get("block") != self.model_identifier:
             raise StateError(f"state of {state.get('block')!r} cannot be loaded into {self.model_identifier}")
         self.values.update(state["values"])
         self.time = float(state["time"])
-        if state["model"] is not None:
-            if self.model is None:
+        if state.get("initialized", state["model"] is not None):
+            # the model must be the one of the saved parameters, not of this block's last build
+            if self.model is None or self._model_params != self._param_values():
                 self.model = self._build(self.params())
-            self.model.load_state(state["model"])
+                self._model_params = self._param_values()
+            if state["model"] is not None:
+                self.model.load_state(state["model"])
+        else:
+            self.model = None
         self._dirty = True
+
+    def _param_values(self) -> dict:
+        return {n: self.values[n] for n in self.params_class.specs()}
 
     # -- to implement ----------------------------------------------------------
     def _build(self, params: Params) -> Any:
@@ -169,7 +182,8 @@ class TrajectoryBlock(Block):
         self.values["q_d"], self.values["q_d_dot"], self.values["q_d_ddot"] = self.model(self.time)
 
     def state(self):
-        return {"block": self.model_identifier, "time": self.time, "values": dict(self.values), "model": None}
+        return {"block": self.model_identifier, "time": self.time, "values": dict(self.values),
+                "initialized": self.model is not None, "model": None}
 
 
 class _Stateless:
@@ -261,6 +275,35 @@ class ControllerBlock(Block):
             v[k] = getattr(m, k)
 
 
+class EstimatorBlock(Block):
+    model_identifier = "DekfRnnEstimator"
+    description = "DEKF-trained recurrent network estimating the lumped uncertainty T_d, with a disturbance observer as its target"
+    params_class = EstimatorParams
+    signals = (
+        _in("q", "rad", "measured position"),
+        _in("q_dot", "rad/s", "measured (estimated) velocity"),
+        _in("u", "N.m", "torque command applied until the next sample"),
+        _in("T_f_hat", "N.m", "the controller's friction compensation"),
+        _out("T_d_hat", "N.m", "estimate of the lumped uncertainty T_d (network output)", ("q", "q_dot")),
+        _out("T_d_dob", "N.m", "disturbance-observer estimate (the training target, lagged by Q(s))"),
+        _out("innovation", "N.m", "target minus network output at the last update"),
+    )
+
+    def _build(self, params):
+        return DekfRnnEstimator(params)
+
+    def _evaluate(self):
+        self.values["T_d_hat"] = self.model.output(self.values["q"], self.values["q_dot"])
+
+    def _step(self, t, dt):
+        v = self.values
+        self.model.update(v["q"], v["q_dot"], v["u"], v["T_f_hat"], dt)
+
+    def _publish(self):
+        self.values["T_d_dob"] = self.model.T_d_dob
+        self.values["innovation"] = self.model.innovation
+
+
 BLOCKS: dict[str, type[Block]] = {
-    b.model_identifier: b for b in (TrajectoryBlock, PlantBlock, ControllerBlock)
+    b.model_identifier: b for b in (TrajectoryBlock, PlantBlock, ControllerBlock, EstimatorBlock)
 }

@@ -63,9 +63,9 @@ class ControllerParams(Params):
     # gains
     k_1: float = param(20.0, "1/s", "back-stepping gain of step 1", gt=0.0)
     k_2: float = param(40.0, "1/s", "back-stepping gain of step 2", gt=0.0)
-    gamma_0: float = param(2e5, "N.m.kg.m2/(rad2.s)", "adaptation gain of alpha0_hat", ge=0.0)
-    gamma_3: float = param(2e7, "N.m.kg.m2.s/(rad2)", "adaptation gain of alpha3_hat", ge=0.0)
-    gamma_4: float = param(500.0, "N.m.kg.m2/rad2", "adaptation gain of alpha4_hat", ge=0.0)
+    gamma_0: float = param(2e4, "N.m.kg.m2/(rad2.s)", "adaptation gain of alpha0_hat", ge=0.0)
+    gamma_3: float = param(2e6, "N.m.kg.m2.s/(rad2)", "adaptation gain of alpha3_hat", ge=0.0)
+    gamma_4: float = param(50.0, "N.m.kg.m2/rad2", "adaptation gain of alpha4_hat", ge=0.0)
     rho: float = param(5.0, "N.m.kg.m2/rad", "adaptation gain of E_hat", ge=0.0)
     # initial estimates: NaN-free defaults derived from the nominal model when negative
     alpha0_hat_0: float = param(-1.0, "N.m/rad", "initial alpha0_hat; < 0 means sigma_0")
@@ -79,6 +79,7 @@ class ControllerParams(Params):
     alpha3_range: float = param(5.0, "1", "alpha3_hat kept in [0, nominal*r]", ge=1.0)
     alpha4_range: float = param(5.0, "1", "alpha4_hat kept in [0, nominal*r] (AB: [0, (sigma_1+sigma_2) r])", ge=1.0)
     E_max: float = param(1.0, "N.m", "E_hat kept in [-E_max, E_max]", ge=0.0)
+    leakage: float = param(0.0, "1/s", "sigma-modification: alpha_hat' = law - leakage (alpha_hat - alpha_hat_0)", ge=0.0)
     # actuator
     u_max: float = param(8.16, "N.m", "torque command saturation (actuator full scale)", gt=0.0)
 
@@ -146,6 +147,7 @@ class BacksteppingController:
     def __init__(self, params: ControllerParams = ControllerParams()):
         self.params = params
         self._bounds = params.bounds()
+        self._alpha_0 = params.initial_estimates()
         self.reset()
 
     def reset(self) -> None:
@@ -230,10 +232,12 @@ class BacksteppingController:
         if not adapt:
             return
         b = self._bounds
+        lk = p.leakage
+        a0, a3, a4 = self._alpha_0
         if mode != AB:
-            self.alpha0_hat = _clip(self.alpha0_hat + dt * r["alpha0_hat"], b["alpha0_hat"])
-            self.alpha3_hat = _clip(self.alpha3_hat + dt * r["alpha3_hat"], b["alpha3_hat"])
-        self.alpha4_hat = _clip(self.alpha4_hat + dt * r["alpha4_hat"], b["alpha4_hat"])
+            self.alpha0_hat = _clip(self.alpha0_hat + dt * (r["alpha0_hat"] - lk * (self.alpha0_hat - a0)), b["alpha0_hat"])
+            self.alpha3_hat = _clip(self.alpha3_hat + dt * (r["alpha3_hat"] - lk * (self.alpha3_hat - a3)), b["alpha3_hat"])
+        self.alpha4_hat = _clip(self.alpha4_hat + dt * (r["alpha4_hat"] - lk * (self.alpha4_hat - a4)), b["alpha4_hat"])
         if mode == ABFORO:
             self.E_hat = _clip(self.E_hat + dt * r["E_hat"], b["E_hat"])
 

@@ -18,14 +18,14 @@ output y(n), as in every EKF.) One group holding all weights is the global EKF.
 Annealing (optional): R and Q may start above their nominal values r and q and
 decay geometrically to them, one factor per update,
 
-    R(1) = r_anneal r,   R(n+1) = max(r, r_decay R(n)),
-    Q(1) = q_anneal q,   Q(n+1) = max(q, q_decay Q(n)),
+    R(1) = R_anneal r,   R(n+1) = max(r, R_decay R(n)),
+    Q(1) = Q_anneal q,   Q(n+1) = max(q, Q_decay Q(n)),
 
-so r and q are always the long-run values and r_anneal = q_anneal = 1 turns
+so r and q are always the long-run values and R_anneal = Q_anneal = 1 turns
 annealing off. A large early R makes the first updates cautious (K is still
 I/epsilon); a large early Q speeds up the first learning. Q never falls below q,
 which keeps the filter able to follow a slowly drifting target (and is the floor
-below). The defaults anneal Q only (q_anneal = 10, down to q within about 2300
+below). The defaults anneal Q only (Q_anneal = 10, down to q within about 2300
 updates, 2.3 s at 1 kHz): in our tests an annealed R slowed early learning.
 
 Keeping K_k symmetric positive definite. With u_k = K_k C_k^T, eq. 23 is the
@@ -70,17 +70,17 @@ class DekfParams(Params):
     scale carries the unit), so K and Q are in 1 (weight^2) and R in N.m^2."""
 
     epsilon: float = param(0.1, "1", "initial covariance K(1,0) = I/epsilon", gt=0.0)
-    q: float = param(1e-7, "1", "process noise per weight and sample, Q = q I (after annealing)", gt=0.0)
-    q_anneal: float = param(10.0, "1", "Q starts at q_anneal * q and decays to q; 1 = no annealing", ge=1.0)
-    q_decay: float = param(0.999, "1", "annealing factor per update: Q(n+1) = max(q, q_decay Q(n))", gt=0.0, le=1.0)
-    r: float = param(1e-4, "N.m2", "measurement noise R of the target (after annealing)", gt=0.0)
-    r_anneal: float = param(1.0, "1", "R starts at r_anneal * r and decays to r; 1 = no annealing", ge=1.0)
-    r_decay: float = param(0.999, "1", "annealing factor per update: R(n+1) = max(r, r_decay R(n))", gt=0.0, le=1.0)
+    Q: float = param(1e-7, "1", "process noise per weight and sample (Q_k = Q I after annealing)", gt=0.0)
+    Q_anneal: float = param(10.0, "1", "Q starts at Q_anneal * Q and decays to Q; 1 = no annealing", ge=1.0)
+    Q_decay: float = param(0.999, "1", "annealing factor per update: Q(n+1) = max(Q, Q_decay Q(n))", gt=0.0, le=1.0)
+    R: float = param(1e-4, "N.m2", "measurement noise R of the target (after annealing)", gt=0.0)
+    R_anneal: float = param(1.0, "1", "R starts at R_anneal * R and decays to R; 1 = no annealing", ge=1.0)
+    R_decay: float = param(0.999, "1", "annealing factor per update: R(n+1) = max(R, R_decay R(n))", gt=0.0, le=1.0)
 
     def _check_relations(self) -> None:
-        if self.q * self.epsilon < 1e-12:
+        if self.Q * self.epsilon < 1e-12:
             raise ParameterError(
-                f"{type(self).__name__}.q = {self.q:g} is below 1e-12/epsilon = {1e-12 / self.epsilon:g}; "
+                f"{type(self).__name__}.Q = {self.Q:g} is below 1e-12/epsilon = {1e-12 / self.epsilon:g}; "
                 "the process noise is the floor that keeps K positive definite and must dominate "
                 "rounding in K = I/epsilon: raise q or epsilon")
 
@@ -124,12 +124,9 @@ class DecoupledEKF:
         # K stack and per-group views
         self._K = np.zeros((n_groups, w_max, w_max))
         self.K = [self._K[k, :m, :m] for k, m in enumerate(sizes)]
-        # the diagonals of the stack, and which diagonal entries are real (not padding)
-        self._K_diag = np.lib.stride_tricks.as_strided(
-            self._K, shape=(n_groups, w_max), strides=(w_max * w_max * 8, (w_max + 1) * 8), writeable=True)
-        self._mask = np.zeros((n_groups, w_max))
+        self._eye = np.zeros((n_groups, w_max, w_max))  # I_k in each group's block, 0 in the padding
         for k, m in enumerate(sizes):
-            self._mask[k, :m] = 1.0
+            self._eye[k, :m, :m] = np.eye(m)
         # gather: padded position -> flat index (n for padding: a zero); scatter: flat -> padded
         gather = np.full((n_groups, w_max), n, dtype=np.intp)
         scatter = np.empty(n, dtype=np.intp)
@@ -151,23 +148,22 @@ class DecoupledEKF:
         self._V_col = self._V[:, :, None]
         self._V_row = self._V[:, None, :]
         self._VV = np.zeros((n_groups, w_max, w_max))
-        self._Q_diag = np.zeros((n_groups, w_max))
+        self._Q = np.zeros((n_groups, w_max, w_max))  # Q_k = q I_k, padded
         self._dw = np.zeros(n)
         self.reset()
 
     def reset(self) -> None:
         """K_k = I/epsilon, R and Q back to their initial values, no updates made."""
         p = self.params
-        self._K[:] = 0.0
-        self._K_diag[:] = self._mask / p.epsilon  # K_k(1, 0) = I / epsilon
-        self.r = float(p.r_anneal * p.r)
-        self.q = float(p.q_anneal * p.q)
+        np.divide(self._eye, p.epsilon, out=self._K)  # K_k(1, 0) = I / epsilon
+        self.r = float(p.R_anneal * p.R)
+        self.q = float(p.Q_anneal * p.Q)
         self.n_updates = 0
-        self._set_q_diag()
+        self._set_Q()
 
-    def _set_q_diag(self) -> None:
-        np.multiply(self._mask, self.q, out=self._Q_diag)  # Q_k = q I on the real diagonal
-        self._q_of_diag = self.q
+    def _set_Q(self) -> None:
+        np.multiply(self._eye, self.q, out=self._Q)  # Q_k = q I
+        self._q_of_Q = self.q
 
     def update(self, w: np.ndarray, innovation: float) -> None:
         """One DEKF update of ``w`` (in place) and of K, with C from :attr:`C`.
@@ -187,16 +183,16 @@ class DecoupledEKF:
         w += self._dw
         np.multiply(self._U, math.sqrt(gamma), out=self._V)  # v_k = sqrt(Gamma) u_k
         np.multiply(self._V_col, self._V_row, out=self._VV)  # G_k C_k K_k = v_k v_k^T (exactly symmetric)
-        self._K -= self._VV  # K_k = K_k - G_k C_k K_k                              (23)
-        if self.q != self._q_of_diag:
-            self._set_q_diag()
-        self._K_diag += self._Q_diag  # K_k = K_k + Q_k
+        if self.q != self._q_of_Q:
+            self._set_Q()
+        np.subtract(self._Q, self._VV, out=self._VV)  # Q_k - G_k C_k K_k
+        self._K += self._VV  # K_k = K_k - G_k C_k K_k + Q_k                        (23)
         self.n_updates += 1
         p = self.params
-        if self.r > p.r:
-            self.r = max(p.r, p.r_decay * self.r)  # R(n+1) = max(r, r_decay R(n))
-        if self.q > p.q:
-            self.q = max(p.q, p.q_decay * self.q)  # Q(n+1) = max(q, q_decay Q(n))
+        if self.r > p.R:
+            self.r = max(p.R, p.R_decay * self.r)  # R(n+1) = max(r, R_decay R(n))
+        if self.q > p.Q:
+            self.q = max(p.Q, p.Q_decay * self.q)  # Q(n+1) = max(q, Q_decay Q(n))
 
     # -- state ------------------------------------------------------------------
     def state(self) -> dict:
@@ -222,4 +218,4 @@ class DecoupledEKF:
         self.r = float(state["r"])
         self.q = float(state["q"])
         self.n_updates = int(state["n_updates"])
-        self._set_q_diag()
+        self._set_Q()

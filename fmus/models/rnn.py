@@ -217,11 +217,17 @@ class RnnStream:
             self.P[:] = 0.0
 
     def _forward(self, x: Sequence[float]) -> float:
-        if len(x) != self._ni:
-            raise InputError(f"network input has {len(x)} entries; this network takes n_inputs = {self._ni}")
+        try:
+            n = len(x)
+        except TypeError:
+            n = None
+        if n != self._ni:
+            raise InputError(f"network input x = {x!r} has {n} entries; this network takes n_inputs = {self._ni}")
         self._x[:] = x  # x(n)
-        if not np.isfinite(self._x).all():
-            raise InputError(f"network input x = {list(self._x)} has NaN or inf; inputs must be finite")
+        if not math.isfinite(np.dot(self._x, self._x)):  # before any state changes
+            raise InputError(
+                f"network input x = {self._x.tolist()} has NaN or inf (or entries beyond 1e150); "
+                "inputs must be finite and scaled to O(1)")
         self._z_h[:] = self.h1  # h1(n-1)
         np.dot(self._W1, self._z, out=self.h1)  # a1 = W1 z
         np.tanh(self.h1, out=self.h1)  # h1(n) = tanh(a1)

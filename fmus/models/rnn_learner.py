@@ -10,6 +10,43 @@ Two streams run the same (shared) weights:
   the RTRL sensitivities; each of its samples is one DEKF update of the weights.
 
 Each stream has its own hidden state, because they see different input sequences.
+Caveat, measured in our tests (delay 20 samples): when learning makes the recurrent
+layer bistable (spectral radius of the recurrent weights well above 1), the two
+streams can settle in different attractors, |h1_train - h1_predict| ~ 2, and the
+prediction error then rises while the training innovation stays small. Monitor the
+prediction error (the prediction made at n against the target when it arrives), not
+only the innovation. (Bounding the recurrent weights by
+projection after each update avoided that but learned worse in our tests.)
+
+Defaults (RnnParams), for a torque residual of 0.01-0.1 N.m at 1 kHz with inputs
+scaled to O(1); chosen by sweeps over 6-12 seeds of the learning test in
+tests/test_rnn_dekf.py (0.02 tanh(v/0.05) - 0.01 v plus a drifting offset, noise
+0.002 N.m, target delayed 20 samples):
+
+- sizes 3 / 6 / 4 (93 weights, 11 groups of at most 10): e.g. q', q and one more
+  signal in; 6 recurrent neurons give the hidden dynamics, 4 shape the nonlinearity;
+  one predict + train costs about 30 us (bench/bench_dekf.py). 8 / 6 (157 weights)
+  did somewhat better in one sweep.
+- output_scale 0.05 N.m: the middle of the expected range, so weights stay O(1);
+  0.1 and 0.2 learned worse.
+- init_scale 0.1: small, as in the paper; recurrent row sums <= 0.6, so the hidden
+  layer starts contracting.
+- epsilon 0.1 (K(1,0) = 10 I): with 0.01 the first updates threw the weights
+  further (|w| up to 7 against 3.6) and the online error late in the run reached 0.8
+  of the target RMS in one of 8 seeds (0.08 at most with 0.1); with 1 the learned
+  map held worse once the weights were frozen.
+- r 1e-4 N.m^2 (0.01 N.m): R stands for everything the network cannot fit (model
+  error and observer noise), not only sensor noise; a smaller R makes the filter
+  chase single samples (it tracks rather than learns the map: the map held worse with
+  frozen weights), a larger one slows learning.
+- q 1e-7, annealed from 10 q (Q_decay 0.999, ~2.3 s): Q keeps the filter adaptive
+  for drifts over seconds to minutes, and is the floor that keeps K positive
+  definite; the early boost speeds up the first seconds.
+- decoupled 1, as in the paper. Over seeds 0-11 the global EKF (decoupled = 0)
+  learned better (online error 0.026-0.040 of the target RMS against 0.031-0.084;
+  with frozen weights 0.05-0.10 against 0.06-0.32; it too had one transient burst)
+  and at these sizes costs only about 1.3 x the time: numpy's per-call overhead,
+  not arithmetic, dominates a step.
 """
 from __future__ import annotations
 
@@ -32,7 +69,7 @@ class RnnParams(DekfParams):
     """Network and training settings (the DEKF fields come from :class:`DekfParams`).
 
     Defaults suit a torque residual of 0.01-0.1 N.m sampled at 1 kHz, inputs scaled
-    to O(1); see the module docstring of :mod:`.rnn_learner` and the tests.
+    to O(1); the module docstring says why each was chosen.
     """
 
     n_inputs: int = param(3, "1", "network inputs (scaled to O(1) by the caller)", ge=1, integer=True)
@@ -83,17 +120,22 @@ class RnnDekfLearner:
         """Advance the prediction stream with inputs x(n); returns T_d_hat(n) in N.m."""
         return self.predictor.step(x)
 
-    def train(self, x_aligned: Sequence[float], target: float) -> float:
+    def train(self, x_aligned: Sequence[float], target: float, dead_zone: float = 0.0) -> float:
         """Advance the training stream with inputs aligned to ``target`` (N.m), make one
-        DEKF update if :attr:`learning`, and return the innovation target - output
-        (N.m) computed before the update."""
+        DEKF update if :attr:`learning` and the innovation exceeds ``dead_zone`` (N.m),
+        and return the innovation target - output (N.m) computed before the update.
+
+        The dead zone is the classic robust-adaptation modification: innovations the
+        size of the target's noise carry no information and only make the weights
+        wander."""
         if not math.isfinite(target):
             raise InputError(f"training target = {target} N.m is not finite; check the disturbance observer")
         if not self.learning:
             return target - self.trainer.step(x_aligned)
         ekf = self.ekf
         phi = target - self.trainer.step_with_gradient(x_aligned, ekf.C)  # phi(n) = d(n) - y(n)  (21)
-        ekf.update(self.w, phi)
+        if abs(phi) > dead_zone:
+            ekf.update(self.w, phi)
         return phi
 
     # -- state ------------------------------------------------------------------

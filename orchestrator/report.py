@@ -1,0 +1,108 @@
+"""report.md with a table and figures like the paper's Figs. 5-15."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .benchmark import SCENARIO_TEXT
+
+MODES = ("AB", "ABFO", "ABFORO", "oracle")
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def write_report(out: Path, results: dict, series: dict) -> Path:
+    plt = _plt()
+    figs: dict[str, list[tuple[str, str]]] = {}
+    for s in results["scenarios"]:
+        data = {m: {k: np.asarray(v) for k, v in series[s, m].items()} for m in MODES}
+        figs[s] = []
+
+        def save(fig, name, caption):
+            path = out / f"{s}_{name}.png"
+            fig.tight_layout()
+            fig.savefig(path, dpi=100)
+            plt.close(fig)
+            figs[s].append((path.name, caption))
+
+        # Figs. 5, 6, 8: command and output per mode
+        fig, ax = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
+        for a, m in zip(ax, ("AB", "ABFO", "ABFORO")):
+            d = data[m]
+            a.plot(d["time"], d["trajectory.q_d"], "k--", lw=1, label="command q_d")
+            a.plot(d["time"], d["plant.q_true"], lw=1, label=f"output q ({m})")
+            a.set_ylabel("rad")
+            a.legend(loc="upper right", fontsize=8)
+        ax[-1].set_xlabel("time [s]")
+        save(fig, "tracking", "Command position input and output (paper Figs. 5, 6, 8)")
+        # Figs. 7, 9: control input
+        fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+        for a, m in zip(ax, ("ABFO", "ABFORO")):
+            a.plot(data[m]["time"], data[m]["controller.u"], lw=0.8)
+            a.set_ylabel(f"u {m} [N m]")
+        ax[-1].set_xlabel("time [s]")
+        save(fig, "control", "Control input of ABFO and ABFORO (paper Figs. 7, 9)")
+        # Fig. 10: tracking errors side by side
+        fig, ax = plt.subplots(1, 1, figsize=(8, 4))
+        for m in MODES:
+            d = data[m]
+            ax.plot(d["time"], (d["plant.q_true"] - d["trajectory.q_d"]) * 1e3, lw=0.8, label=m)
+        ax.set_ylabel("tracking error [mrad]")
+        ax.set_xlabel("time [s]")
+        ax.legend(fontsize=8)
+        save(fig, "errors", "Tracking errors of all modes (paper Fig. 10)")
+        # Figs. 11, 12: estimated friction states
+        d = data["ABFORO"]
+        fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+        for a, k in zip(ax, ("z0_hat", "z1_hat")):
+            a.plot(d["time"], d["plant.z"] * 1e3, "k", lw=0.8, label="true z")
+            a.plot(d["time"], d[f"controller.{k}"] * 1e3, lw=0.8, label=k)
+            a.set_ylabel("mrad")
+            a.legend(fontsize=8)
+        ax[-1].set_xlabel("time [s]")
+        save(fig, "friction_states", "Estimated friction states z0_hat, z1_hat, ABFORO (paper Figs. 11, 12)")
+        # Figs. 13-15: estimated parameters
+        fig, ax = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
+        for a, k in zip(ax, ("alpha0_hat", "alpha3_hat", "alpha4_hat")):
+            for m in ("ABFO", "ABFORO"):
+                a.plot(data[m]["time"], data[m][f"controller.{k}"], lw=0.8, label=m)
+            a.set_ylabel(k)
+            a.legend(fontsize=8)
+        ax[-1].set_xlabel("time [s]")
+        save(fig, "parameters", "Estimated friction parameters (paper Figs. 13-15)")
+        # T_d_hat against the true disturbance
+        fig, ax = plt.subplots(1, 1, figsize=(8, 4))
+        ax.plot(d["time"], d["plant.T_d"], "k", lw=0.8, label="true T_d")
+        ax.plot(d["time"], d["plant.T_f"] - d["controller.T_f_hat"] + d["plant.T_d"], color="0.6", lw=0.6,
+                label="true lumped T_f - T_f_hat + T_d")
+        ax.plot(d["time"], d["estimator.T_d_dob"], lw=0.8, label="T_d_dob (target)")
+        ax.plot(d["time"], d["estimator.T_d_hat"], lw=0.8, label="T_d_hat (RNN)")
+        ax.plot(d["time"], d["controller.E_hat"], lw=0.8, label="E_hat")
+        ax.set_ylabel("N m")
+        ax.set_xlabel("time [s]")
+        ax.legend(fontsize=8)
+        save(fig, "disturbance", "RNN estimate T_d_hat and E_hat against the true disturbance (ABFORO)")
+
+    from .compare import format_table
+
+    lines = ["# The paper's comparison, reproduced", "",
+             f"System `{results['system']}` ({results['backend']} backend), reference {results['reference']}, "
+             f"{results['stop_time']:g} s at {results['step'] * 1e3:g} ms, metrics over t in "
+             f"[{results['window'][0]:g}, {results['window'][1]:g}] s. "
+             "rms_error and max_error are the true position error q - q_d in rad; rms_u the command in N m.", "",
+             "```", format_table(results), "```", ""]
+    for s, items in figs.items():
+        lines += [f"## {s}: {SCENARIO_TEXT.get(s, '')}", ""]
+        for name, caption in items:
+            lines += [f"![{caption}]({name})", "", f"*{caption}*", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
