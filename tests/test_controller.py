@@ -11,7 +11,7 @@ from fmus.models.controller import (
 from fmus.models.errors import InputError
 from fmus.models.trajectory import Trajectory, TrajectoryParams
 
-RATES = ["z0_hat_drive", "z1_hat_drive", "alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat"]
+RATES = ["eta_0", "eta_1", "alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat"]
 
 
 class FlippedController(BacksteppingController):
@@ -19,13 +19,14 @@ class FlippedController(BacksteppingController):
 
     flip: str | None = None
 
+    def eta(self, y_2, h):
+        eta_0, eta_1 = super().eta(y_2, h)
+        return (-eta_0 if self.flip == "eta_0" else eta_0), (-eta_1 if self.flip == "eta_1" else eta_1)
+
     def rates(self, x, out):
         r = super().rates(x, out)
-        if self.flip is not None:
-            if self.flip.endswith("drive"):  # flip eta: drive = q' + eta -> q' - eta
-                r[self.flip] = 2.0 * x.q_dot - r[self.flip]
-            else:
-                r[self.flip] = -r[self.flip]
+        if self.flip in r:
+            r[self.flip] = -r[self.flip]
         return r
 
 

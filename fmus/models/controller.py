@@ -25,12 +25,17 @@ velocity, so it injects the same velocity-estimate noise as the other modes: wha
 left is the floor that perfect estimates reach with the same sensing.
 
 Discretization for a fixed control step T (inputs sampled at t_n, held over the step):
-u_n is computed from the state and the inputs at t_n; then the observers advance
-exactly (linear in z_hat with rate sigma_0 h up to ~1000 1/s, so no forward Euler:
-z_hat(T) = z_hat + (drive - r z_hat) T phi1(r T)), and the slow adaptive laws advance
-by one explicit step followed by projection onto their ranges. While the command
-saturates, the adaptive laws and E_hat are frozen (conditional integration), so they
-do not wind up.
+the observers are advanced exactly over the coming step first (they are linear in z_hat
+with rate r = sigma_0 h, up to ~1000 1/s, so no forward Euler: z_hat(T) = z_hat +
+(q' + eta - r z_hat) T phi1(r T)), and u_n uses these end-of-step values. This is the
+semi-implicit (symplectic-Euler) ordering of the exchange between y_2 and the observer
+errors that the Lyapunov design cancels in continuous time: with the plain explicit
+ordering (u_n from z_hat(t_n)) the pair (y_2, z1_hat) is a sampled oscillation of
+frequency ~ h sqrt(alpha_3)/J that grows when h is large (at 1.6 rad/s, R3, the
+command chattered between the saturation limits 45 % of the time; the loop's
+determinant was 1.29). The slow adaptive laws take one explicit step with the values
+at t_n, then projection onto their ranges. While the command saturates, the adaptive
+laws and E_hat are frozen (conditional integration), so they do not wind up.
 """
 from __future__ import annotations
 
@@ -82,6 +87,7 @@ class ControllerParams(Params):
     leakage: float = param(0.0, "1/s", "sigma-modification: alpha_hat' = law - leakage (alpha_hat - alpha_hat_0)", ge=0.0)
     # actuator
     u_max: float = param(8.16, "N.m", "torque command saturation (actuator full scale)", gt=0.0)
+    sample_time: float = param(1e-3, "s", "control step assumed for the first sample (then: the last step size)", gt=0.0)
 
     def _check_relations(self) -> None:
         if self.T_s < self.T_c:
@@ -134,8 +140,10 @@ class ControllerOutputs(NamedTuple):
     u_unsat: float      # N.m, before saturation
     y_1: float          # rad
     y_2: float          # rad/s
-    h: float            # s/rad... |q'|/g, in 1/N.m * rad/s
+    h: float            # (rad/s)/N.m, |q'| / g(q')
     T_f_hat: float      # N.m, the friction compensation the controller applies
+    z0_next: float      # rad, z0_hat at the end of the coming step (used in u)
+    z1_next: float      # rad, z1_hat at the end of the coming step (used in u)
 
 
 class BacksteppingController:
@@ -156,12 +164,14 @@ class BacksteppingController:
         self.alpha0_hat, self.alpha3_hat, self.alpha4_hat = p.initial_estimates()
         self.E_hat = p.E_hat_0
         self.saturated = False
+        self.dt = p.sample_time
 
     def state(self) -> dict:
-        return {k: getattr(self, k) for k in ("z0_hat", "z1_hat", "alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat", "saturated")}
+        return {k: getattr(self, k) for k in ("z0_hat", "z1_hat", "alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat",
+                                              "saturated", "dt")}
 
     def load_state(self, state: dict) -> None:
-        for k in ("z0_hat", "z1_hat", "alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat"):
+        for k in ("z0_hat", "z1_hat", "alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat", "dt"):
             setattr(self, k, float(state[k]))
         self.saturated = bool(state["saturated"])
 
@@ -187,28 +197,39 @@ class BacksteppingController:
             T_f_hat = (p.alpha0_nominal * x.z_ff - p.alpha3_nominal * h * x.z_ff
                        + p.alpha4_nominal * x.q_dot)
             extra = x.T_d_ff
+        z0n, z1n = self.z0_hat, self.z1_hat
+        if mode == ORACLE:
+            pass
         else:
             T_f_hat = self.alpha4_hat * x.q_dot
             if mode != AB:
-                T_f_hat += self.alpha0_hat * self.z0_hat - self.alpha3_hat * h * self.z1_hat
+                z0n, z1n = self._observers(x.q_dot, y_2, h, self.dt)
+                T_f_hat += self.alpha0_hat * z0n - self.alpha3_hat * h * z1n
             extra = x.T_d_hat + self.E_hat if mode == ABFORO else 0.0
         u_unsat = u_bs + T_f_hat + extra
         u = min(max(u_unsat, -p.u_max), p.u_max)
-        return ControllerOutputs(u, u_unsat, y_1, y_2, h, T_f_hat)
+        return ControllerOutputs(u, u_unsat, y_1, y_2, h, T_f_hat, z0n, z1n)
+
+    def _observers(self, q_dot: float, y_2: float, h: float, dt: float) -> tuple[float, float]:
+        """Both observers advanced exactly over dt with q', y_2 and h held (eqs. 13, 14, 37, 38)."""
+        p = self.params
+        r = p.sigma_0 * h                   # decay rate sigma_0 h, 1/s
+        f = dt * phi1(r * dt)               # integral of exp(-r s) over the step
+        eta_0, eta_1 = self.eta(y_2, h)
+        z0 = self.z0_hat + (q_dot + eta_0 - r * self.z0_hat) * f
+        z1 = self.z1_hat + (q_dot + eta_1 - r * self.z1_hat) * f
+        return z0, z1
+
+    def eta(self, y_2: float, h: float) -> tuple[float, float]:
+        """The observers' injection terms (eta_0, eta_1), eqs. 37-38."""
+        J = self.params.J
+        return -y_2 / J, y_2 * h / J        # eta_0 = -y_2 / J, eta_1 = y_2 h / J
 
     def rates(self, x: ControllerInputs, out: ControllerOutputs) -> dict[str, float]:
-        """Right-hand sides of the estimators at the current sample.
-
-        The observers' linear decay (sigma_0 h z_hat) is left out of ``z0_hat_drive``
-        and ``z1_hat_drive``; :meth:`update` integrates it exactly.
-        """
+        """Right-hand sides of the adaptive laws at the current sample (eqs. 34-36, 39)."""
         p = self.params
         J, y_2, h = p.J, out.y_2, out.h
-        eta_0 = -y_2 / J                      # eq. 37
-        eta_1 = y_2 * h / J                   # eq. 38
         return {
-            "z0_hat_drive": x.q_dot + eta_0,  # eq. 13 without -sigma_0 h z0_hat
-            "z1_hat_drive": x.q_dot + eta_1,  # eq. 14 without -sigma_0 h z1_hat
             "alpha0_hat": -(p.gamma_0 / J) * y_2 * self.z0_hat,       # eq. 34
             "alpha3_hat": (p.gamma_3 / J) * y_2 * h * self.z1_hat,    # eq. 35
             "alpha4_hat": -(p.gamma_4 / J) * y_2 * x.q_dot,           # eq. 36
@@ -225,10 +246,12 @@ class BacksteppingController:
         self.saturated = out.u != out.u_unsat
         adapt = not self.saturated
         if mode != AB:
-            decay = p.sigma_0 * out.h * dt
-            f = dt * phi1(decay)
-            self.z0_hat += (r["z0_hat_drive"] - p.sigma_0 * out.h * self.z0_hat) * f
-            self.z1_hat += (r["z1_hat_drive"] - p.sigma_0 * out.h * self.z1_hat) * f
+            if dt == self.dt:
+                z0n, z1n = out.z0_next, out.z1_next
+            else:
+                z0n, z1n = self._observers(x.q_dot, out.y_2, out.h, dt)
+            self.z0_hat, self.z1_hat = z0n, z1n
+        self.dt = dt
         if not adapt:
             return
         b = self._bounds
