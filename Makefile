@@ -16,10 +16,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# cosim build skips every FMU whose sources did not change (hash in the FMU)
 run: $(STAMP)
-	$(BIN)/cosim demo-plant --out results/plant
+	$(BIN)/cosim build
+	$(BIN)/cosim compare --out results/compare
 
 test: $(STAMP)
+	$(BIN)/cosim build
 	$(BIN)/python -m pytest -q
 
 clean:

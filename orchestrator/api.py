@@ -147,6 +147,7 @@ def run_system(path: str | Path, *, stop_time: float | None = None, step: float 
                 _write_json(meta_path, info)
             raise
         info.update({"status": "interrupted" if stats.interrupted else "completed", "steps": stats.steps,
+                     "stop_reached": desc.start_time + stats.steps * h,
                      "wall_time_s": stats.wall_time, "realtime": stats.realtime})
         if meta_path:
             _write_json(meta_path, info)

@@ -57,6 +57,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
           f"({info['algorithm']}, {info['backend']})")
     if info.get("realtime"):
         print(format_report(info["realtime"]))
+    if info["status"] == "interrupted":
+        print(f"cosim: interrupted at t = {info['stop_reached']:.6g} s; results written so far are kept",
+              file=sys.stderr)
     if args.output:
         print(f"wrote {args.output} and {Path(args.output).with_suffix('.meta.json')}")
     return 130 if info["status"] == "interrupted" else 0
@@ -159,6 +162,11 @@ def run(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     except CosimError as exc:
         print(f"cosim: failed: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except Exception as exc:  # noqa: BLE001 - the build's own error type, imported lazily
+        if type(exc).__name__ != "BuildError":
+            raise
+        print(f"cosim: build failed: {exc}", file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:
         print("cosim: interrupted; results written so far are kept", file=sys.stderr)

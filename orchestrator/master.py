@@ -20,6 +20,8 @@ The final point t_N is exchanged and recorded without a step.
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time as _time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -214,10 +216,23 @@ class Master:
         h = self.step
         t0 = _time.perf_counter()
         t = start_time
+        # Ctrl-C (SIGINT) and SIGTERM set a flag that the loop reads between steps: a
+        # KeyboardInterrupt raised inside an FMU's Python callback would become fmi2Fatal
+        # and corrupt the instance, so no signal may interrupt an FMI call.
+        stop = {"signal": None}
+        previous = {}
+        if threading.current_thread() is threading.main_thread():
+            def _request_stop(signum, frame):
+                stop["signal"] = signum
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, _request_stop)
         try:
             if pacer is not None:
                 pacer.start(start_time)
             for k in range(n):
+                if stop["signal"] is not None:
+                    stats.interrupted = True
+                    break
                 t = start_time + k * h
                 recorder.append(t, self.exchange(readers))
                 if pacer is not None:
@@ -227,8 +242,9 @@ class Master:
                 stats.steps = k + 1
                 if progress is not None:
                     progress(t + h)
-            t = start_time + n * h
-            recorder.append(t, self.exchange(readers))
+            else:
+                t = start_time + n * h
+                recorder.append(t, self.exchange(readers))
         except KeyboardInterrupt:
             stats.interrupted = True
         except CosimError as exc:
@@ -236,6 +252,8 @@ class Master:
         except Exception as exc:  # a model error inside a component: keep what was recorded
             stats.error = f"at t = {t:.6g} s: {type(exc).__name__}: {exc}"
         finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
             recorder.close()
             stats.wall_time = _time.perf_counter() - t0
             if pacer is not None:

@@ -1,0 +1,4 @@
+"""``python -m orchestrator`` is the ``cosim`` command."""
+from .cli import main
+
+main()

@@ -1,0 +1,301 @@
+"""An FMI 2.0 co-simulation FMU as a master :class:`~orchestrator.components.Component`.
+
+fmpy loads the FMU (``FMU2Slave``); the hot calls (get, set, do_step) go straight to
+the FMU's C functions with value-reference arrays prepared once by :meth:`refs`.
+
+Errors: every message the FMU logs is collected (the FMU is instantiated with logging
+on: pythonfmu FMUs drop all messages otherwise, errors included). A call that fails,
+or logs a message with status error or fatal, raises :class:`CosimError` carrying the
+FMU's own message, or :class:`UsageError` for a bad start value or parameter (found
+at set or at initialization). Warnings go to the ``logging`` module.
+
+Life cycle: the FMU is extracted into a private temporary folder; :meth:`close`
+terminates and frees the instance and removes the folder, and is also called when
+construction or initialization fails, so no folder is left behind. After a fatal
+status only the instance is freed (FMI 2.0: no other call is allowed; pythonfmu's
+instance can crash the process when called again).
+"""
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any, Sequence
+
+from .components import Component, VariableInfo
+from .errors import CosimError, UsageError
+
+__all__ = ["FMUComponent", "FMURefs"]
+
+log = logging.getLogger(__name__)
+
+_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+_OK, _WARNING, _DISCARD, _ERROR, _FATAL = range(5)
+
+
+class FMURefs:
+    """Value references of some variables, with the C arrays to pass them (made once)."""
+
+    __slots__ = ("names", "real_pos", "int_pos", "real_vr", "real_val", "int_vr", "int_val", "n")
+
+    def __init__(self, names: Sequence[str], vr: dict[str, int], types: dict[str, str]):
+        from fmpy.fmi2 import fmi2Integer, fmi2Real, fmi2ValueReference
+
+        self.names = tuple(names)
+        self.n = len(self.names)
+        self.real_pos = [i for i, n in enumerate(self.names) if types[n] == "Real"]
+        self.int_pos = [i for i, n in enumerate(self.names) if types[n] in ("Integer", "Enumeration")]
+        other = [n for n in self.names if types[n] not in ("Real", "Integer", "Enumeration")]
+        if other:
+            raise UsageError(f"{other[0]!r} is a {types[other[0]]} variable; only Real and Integer are exchanged")
+        nr, ni = len(self.real_pos), len(self.int_pos)
+        self.real_vr = (fmi2ValueReference * nr)(*(vr[self.names[i]] for i in self.real_pos))
+        self.real_val = (fmi2Real * nr)()
+        self.int_vr = (fmi2ValueReference * ni)(*(vr[self.names[i]] for i in self.int_pos))
+        self.int_val = (fmi2Integer * ni)()
+
+
+class FMUComponent(Component):
+    """One instance of an FMU file (FMI 2.0 co-simulation).
+
+    Parameters
+    ----------
+    name : str
+        Instance name in the system (e.g. ``"plant"``).
+    path : str or Path
+        The ``.fmu`` file.
+    """
+
+    def __init__(self, name: str, path: str | Path):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        self.name = name
+        self.path = Path(path)
+        self.messages: list[tuple[int, str | None, str]] = []  # (status, category, message), all of them
+        self._errors = 0  # messages with status >= error so far
+        self._fmu: Any = None
+        self._dir: Path | None = None
+        self._instantiated = self._initialized = self._fatal = False
+        if not self.path.is_file():
+            raise UsageError(f"{name}: FMU file {self.path} does not exist")
+        try:
+            md = read_model_description(str(self.path), validate=False)
+        except Exception as exc:
+            raise UsageError(f"{name}: {self.path} is not a readable FMU: {exc}") from None
+        if md.fmiVersion != "2.0" or md.coSimulation is None:
+            raise UsageError(f"{name}: {self.path} is not an FMI 2.0 co-simulation FMU (FMI {md.fmiVersion})")
+        self.model_description = md
+        self.model_identifier = md.coSimulation.modelIdentifier
+        self.can_get_state = bool(md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate)
+        deps = {u.variable.name: (None if u.dependencies is None else tuple(d.name for d in u.dependencies))
+                for u in md.outputs}
+        self.variables = {
+            v.name: VariableInfo(v.name, v.causality, v.type, v.unit or "", _start(v), deps.get(v.name),
+                                 v.description or "")
+            for v in md.modelVariables
+        }
+        self._vr = {v.name: v.valueReference for v in md.modelVariables}
+        self._types = {v.name: v.type for v in md.modelVariables}
+        try:
+            self._dir = Path(tempfile.mkdtemp(prefix=f"fmu_{self.model_identifier}_"))
+            extract(str(self.path), self._dir)
+            self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(self._dir),
+                                  modelIdentifier=self.model_identifier, instanceName=name)
+            self._callbacks = self._make_callbacks()
+            n = len(self.messages)
+            try:
+                self._fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+            except Exception:
+                raise CosimError(f"{name}: instantiating {self.path.name} failed{self._since(n)}") from None
+            self._instantiated = True
+            dll = self._fmu.dll
+            self._c = self._fmu.component
+            self._get_real, self._set_real = dll.fmi2GetReal, dll.fmi2SetReal
+            self._get_integer, self._set_integer = dll.fmi2GetInteger, dll.fmi2SetInteger
+            self._do_step = dll.fmi2DoStep
+        except BaseException:
+            self.close()
+            raise
+
+    # -- logging -------------------------------------------------------------------
+    def _make_callbacks(self):
+        from fmpy.fmi2 import (calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+
+        # Not fmpy.logging.addLoggerProxy: it formats the printf-style message in C, but
+        # keeps the Python logger in one global, so with several instances every message
+        # would go to the last one created. The message is taken as it comes instead;
+        # pythonfmu FMUs pass no format arguments, so only "%%" needs undoing.
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(self._on_log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        return cb
+
+    def _on_log(self, env, instance_name, status, category, message) -> None:
+        text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
+        cat = category.decode("utf-8", "replace") if category else None
+        self.messages.append((status, cat, text))
+        if status >= _ERROR:
+            self._errors += 1
+        elif status == _WARNING:
+            log.warning("%s: %s", self.name, text)
+
+    def _since(self, n: int) -> str:
+        """': message; message' for the warnings and errors logged since messages[n]."""
+        texts = [m for s, _, m in self.messages[n:] if s >= _WARNING]
+        return (": " + "; ".join(texts)) if texts else " (the FMU logged no message)"
+
+    def _fail(self, what: str, status: int, n: int, error: type[Exception] = CosimError) -> Exception:
+        """The exception for a failed call: its status (or "logged an error"), then the messages."""
+        if status >= _FATAL:
+            self._fatal = True
+        if status > _WARNING:
+            outcome = f"returned {_STATUS[status] if 0 <= status < len(_STATUS) else status}"
+        else:  # pythonfmu's setters and exitInitializationMode cannot return an error status
+            outcome = "logged an error"
+        return error(f"{self.name}: {what} {outcome}{self._since(n)}")
+
+    def _call(self, what: str, fn, *args, error: type[Exception] = CosimError):
+        """An fmpy call; raises ``error`` with the FMU's messages if it fails or logs an error."""
+        from fmpy.fmi1 import FMICallException
+
+        if self._fatal:
+            raise CosimError(f"{self.name}: the FMU reported a fatal error before; it cannot be used any more")
+        n, e = len(self.messages), self._errors
+        try:
+            result = fn(*args)
+        except FMICallException as exc:
+            raise self._fail(what, exc.status, n, error) from None
+        if self._errors != e:
+            raise self._fail(what, _OK, n, error)
+        return result
+
+    def _check(self, what: str, status: int, n: int, e: int) -> None:
+        if status > _WARNING or self._errors != e:
+            raise self._fail(what, status, n)
+
+    # -- Component -------------------------------------------------------------------
+    def set_start_values(self, values: dict[str, Any]) -> None:
+        self.check_names(list(values), ("parameter", "input"))
+        reals = {k: v for k, v in values.items() if self._types[k] == "Real"}
+        ints = {k: v for k, v in values.items() if self._types[k] != "Real"}
+        for k, v in ints.items():
+            if self._types[k] not in ("Integer", "Enumeration"):
+                raise UsageError(f"{self.name}.{k} is a {self._types[k]}; only Real and Integer start values are set")
+            if float(v) != int(float(v)):
+                raise UsageError(f"{self.name}.{k} is an integer; got {v}")
+        if reals:
+            self._call("fmi2SetReal", self._fmu.setReal, [self._vr[k] for k in reals],
+                       [float(v) for v in reals.values()], error=UsageError)
+        if ints:
+            self._call("fmi2SetInteger", self._fmu.setInteger, [self._vr[k] for k in ints],
+                       [int(float(v)) for v in ints.values()], error=UsageError)
+
+    def initialize(self, start_time: float, stop_time: float | None) -> None:
+        self._call("fmi2SetupExperiment", self._fmu.setupExperiment, None, start_time, stop_time, error=UsageError)
+        self._call("fmi2EnterInitializationMode", self._fmu.enterInitializationMode, error=UsageError)
+        self._initialized = True
+        self._call("fmi2ExitInitializationMode", self._fmu.exitInitializationMode, error=UsageError)
+
+    def refs(self, names: Sequence[str]) -> FMURefs:
+        self.check_names(names)
+        return FMURefs(names, self._vr, self._types)
+
+    def get(self, refs: FMURefs) -> list[float]:
+        n, e = len(self.messages), self._errors
+        out = [0.0] * refs.n
+        if refs.real_pos:
+            self._check("fmi2GetReal", self._get_real(self._c, refs.real_vr, len(refs.real_pos), refs.real_val), n, e)
+            for i, x in zip(refs.real_pos, refs.real_val):
+                out[i] = x
+        if refs.int_pos:
+            self._check("fmi2GetInteger", self._get_integer(self._c, refs.int_vr, len(refs.int_pos), refs.int_val), n, e)
+            for i, x in zip(refs.int_pos, refs.int_val):
+                out[i] = float(x)
+        return out
+
+    def set(self, refs: FMURefs, values: Sequence[float]) -> None:
+        n, e = len(self.messages), self._errors
+        if refs.real_pos:
+            buf = refs.real_val
+            for k, i in enumerate(refs.real_pos):
+                buf[k] = values[i]
+            self._check("fmi2SetReal", self._set_real(self._c, refs.real_vr, len(refs.real_pos), buf), n, e)
+        if refs.int_pos:
+            buf = refs.int_val
+            for k, i in enumerate(refs.int_pos):
+                buf[k] = int(values[i])
+            self._check("fmi2SetInteger", self._set_integer(self._c, refs.int_vr, len(refs.int_pos), buf), n, e)
+
+    def do_step(self, t: float, dt: float) -> None:
+        n, e = len(self.messages), self._errors
+        self._check(f"fmi2DoStep(t = {t:.9g} s, h = {dt:g} s)", self._do_step(self._c, t, dt, 1), n, e)
+
+    # -- state -------------------------------------------------------------------------
+    def get_state(self) -> bytes:
+        """The FMU's complete state, serialized (bytes: can be stored, or loaded into another instance)."""
+        if not self.can_get_state:
+            raise CosimError(f"component {self.name!r} ({self.path.name}) cannot save its state")
+        state = self._call("fmi2GetFMUstate", self._fmu.getFMUstate)
+        try:
+            return self._call("fmi2SerializeFMUstate", self._fmu.serializeFMUstate, state)
+        finally:
+            self._call("fmi2FreeFMUstate", self._fmu.freeFMUstate, state)
+
+    def set_state(self, state: bytes) -> None:
+        if not self.can_get_state:
+            raise CosimError(f"component {self.name!r} ({self.path.name}) cannot restore a state")
+        handle = self._call("fmi2DeSerializeFMUstate", self._fmu.deSerializeFMUstate, bytes(state))
+        try:
+            self._call("fmi2SetFMUstate", self._fmu.setFMUstate, handle)
+        finally:
+            self._call("fmi2FreeFMUstate", self._fmu.freeFMUstate, handle)
+        self._initialized = True
+
+    # -- clean-up ----------------------------------------------------------------------
+    def close(self) -> None:
+        """Terminate, free the instance, unload and remove the extracted files; safe to call twice."""
+        fmu, self._fmu = self._fmu, None
+        try:
+            if fmu is not None:
+                try:
+                    if self._instantiated and self._initialized and not self._fatal:
+                        fmu.terminate()
+                except Exception:  # closing must not mask the error that led here
+                    pass
+                finally:
+                    if self._instantiated:
+                        fmu.fmi2FreeInstance(fmu.component)
+                    fmu.freeLibrary()
+        finally:
+            self._instantiated = self._initialized = False
+            if self._dir is not None:
+                shutil.rmtree(self._dir, ignore_errors=True)
+                self._dir = None
+
+    def __enter__(self) -> "FMUComponent":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # a last resort; call close()
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _start(v) -> Any:
+    if v.start is None:
+        return None
+    if v.type == "Real":
+        return float(v.start)
+    if v.type in ("Integer", "Enumeration"):
+        return int(v.start)
+    if v.type == "Boolean":
+        return v.start in (True, "true", "1")
+    return v.start

@@ -1,0 +1,58 @@
+"""Shared test-session set-up: a deterministic exit for processes that loaded an FMU.
+
+pythonfmu 0.7.0's shared library (the binary inside every FMU built here) has a
+use-after-free in its own exit path: its ELF destructor ``finalizePythonInterpreter``,
+run by the C library's ``exit()`` (after ``Py_FinalizeEx``), reads a block that
+``pythonfmu::createInstance`` allocated at the first fmi2Instantiate and that a C++
+static destructor, run by the same ``exit()`` just before, has already deleted
+(valgrind: "Invalid read of size 4 at finalizePythonInterpreter ... block free'd").
+It happens in every process that instantiated such an FMU, whether the instances were
+freed or not. Whether it then aborts depends on the heap: usually not, sometimes a
+later destructor trips over the corruption (caught once in a core dump: "corrupted
+double-linked list" in OpenBLAS's destructor, SIGABRT), after all tests have been
+reported as passed (DESIGN.md section 8). Pre-importing packages only changes the heap
+layout; it cannot remove the bug.
+
+The remedy is to never run that destructor: once pytest has finished everything
+(summary printed, cache and junit files written, capture and temporary folders
+cleaned up), the process leaves with ``os._exit(exitstatus)``, which ends it without
+``Py_FinalizeEx``, without the C library's exit handlers and without library
+destructors. It is done from an ``atexit`` handler registered here, at conftest
+import: atexit handlers run last-registered-first, so it runs after pytest returned
+and after every handler registered later (fmpy, libcosimpy, numpy, ...); it flushes
+the standard streams and the logging handlers itself. ``orchestrator.cli.main`` does
+the same for the command line, and every subprocess in tests/test_fmus.py that loads
+an FMU ends with ``os._exit`` too.
+
+Set COSIM_TEST_NORMAL_EXIT=1 for the interpreter's normal exit (to measure the abort).
+"""
+from __future__ import annotations
+
+import atexit
+import logging
+import os
+import sys
+
+_session = None
+
+
+def pytest_sessionstart(session):
+    global _session
+    _session = session
+
+
+def _exit_without_finalization() -> None:
+    if _session is None:  # pytest did not get as far as a session: normal exit
+        return
+    status = int(getattr(_session, "exitstatus", 1))
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
+        try:
+            stream.flush()
+        except Exception:
+            pass
+    os._exit(status)
+
+
+if not os.environ.get("COSIM_TEST_NORMAL_EXIT"):
+    atexit.register(_exit_without_finalization)

@@ -1,0 +1,275 @@
+"""The shipped SSP system through the master, libcosim and fmpy.ssp; the command line."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fmus.build import build_all
+from orchestrator.api import open_system, run_system
+from orchestrator.benchmark import RECORD
+from orchestrator.errors import UsageError
+from orchestrator.ssp import SSPArchive
+from orchestrator.systems import build_system
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def system(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("system")
+    build_all(out / "dist")
+    return build_system(out / "dist", out / "ballscrew.ssp")
+
+
+def cosim(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, env=env, cwd=kw.get("cwd", ROOT))
+
+
+# -- the system file ---------------------------------------------------------------------
+def test_system_file_structure(system):
+    with SSPArchive(system) as desc:
+        assert [c.name for c in desc.components] == ["trajectory", "plant", "controller", "estimator"]
+        assert desc.step == 1e-3 and desc.stop_time == 40.0
+        assert ("controller", "u", "plant", "u") in desc.connections
+        assert {"S1", "S2", "S3", "S4", "R1", "R2", "R3", "AB", "ABFO", "ABFORO", "oracle-S2"} <= set(
+            desc.parameter_set_names())
+        s2 = desc.start_values(["S2", "AB"])
+        assert s2["plant"]["friction_scale"] == 1.4 and s2["controller"]["mode"] == 0
+        assert desc.start_values()["controller"]["mode"] == 2  # ABFORO by default
+        oracle = desc.start_values(["S3", "oracle-S3"])["controller"]
+        assert oracle["mode"] == 3 and oracle["T_c"] == pytest.approx(0.088 * 1.3)
+
+
+def test_ssd_is_schema_valid_for_fmpy(system):
+    from fmpy.ssp.ssd import read_ssd
+
+    ssd = read_ssd(str(system))  # validates against the SSP 1.0 schema
+    assert [e.name for e in ssd.system.elements] == ["trajectory", "plant", "controller", "estimator"]
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_fmus_through_the_master_equal_the_in_process_loop(system, algorithm):
+    # the four FMUs (fmpy) against the same models in process, same algorithm: 1e-9
+    kw = dict(stop_time=3.0, algorithm=algorithm, parameter_sets=["S4"], record=RECORD)
+    fmu, _ = run_system(system, backend="fmu", **kw)
+    inproc, _ = run_system(system, backend="inprocess", **kw)
+    for name in RECORD:
+        np.testing.assert_allclose(fmu[name], inproc[name], rtol=0, atol=1e-9, err_msg=name)
+
+
+def test_in_process_system_equals_the_runner(system):
+    # the system file in process is the closed-loop runner: one loop, not two
+    from orchestrator.runner import run_closed_loop
+
+    a, _ = run_system(system, backend="inprocess", stop_time=2.0, parameter_sets=["S2", "AB"], record=RECORD)
+    b, _ = run_closed_loop("S2", "R1", "AB", stop_time=2.0)
+    for name in RECORD:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_runs_unchanged_in_libcosim(system):
+    # libcosim (C++) reads the same .ssp: its first parameter set per component (S1, R1,
+    # ABFORO) and its fixed step from the OSP annotation. Its fixed-step algorithm is
+    # Jacobi: compare with the master's Jacobi run. Tolerance 1e-9: libcosim counts
+    # time in integer nanoseconds, so the components see t_n to within 1e-9 s.
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.ERROR)
+    n = 2000
+    ex = CosimExecution.from_ssp_file(str(system))
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    infos = {s.name.decode(): s.index for s in ex.slave_infos()}
+    variables = {name: {v.name.decode(): v.reference for v in ex.slave_variables(idx)} for name, idx in infos.items()}
+    watch = [("plant", "q"), ("plant", "q_true"), ("controller", "u"), ("estimator", "T_d_hat")]
+    rows = []
+    for k in range(n):
+        assert ex.step(1), f"libcosim step {k} failed"
+        rows.append([obs.last_real_values(infos[c], [variables[c][v]])[0] for c, v in watch])
+    ours, _ = run_system(system, backend="fmu", stop_time=n * 1e-3, algorithm="jacobi",
+                         record=[f"{c}.{v}" for c, v in watch])
+    rows = np.array(rows)
+    for j, (c, v) in enumerate(watch):
+        # after libcosim's step k the outputs are those of t_(k+1); ours are sampled at t_(k+1)
+        np.testing.assert_allclose(rows[:, j], ours[f"{c}.{v}"][1:n + 1], rtol=0, atol=1e-9, err_msg=f"{c}.{v}")
+
+
+def test_runs_unchanged_in_fmpy_ssp(system):
+    # fmpy.ssp.simulate_ssp: a basic Jacobi master that starts from zero inputs and
+    # applies no parameter bindings of its own, so pass the default sets. It must run and
+    # track like our Jacobi master.
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import Parameter, ParameterSet
+
+    with SSPArchive(system) as desc:
+        start = desc.start_values()
+    ps = ParameterSet(name="defaults")
+    ps.parameters = [Parameter(name=f"{c}.{k}", value=v) for c, vals in start.items() for k, v in vals.items()]
+    theirs = simulate_ssp(str(system), stop_time=2.0, step_size=1e-3, parameter_set=ps)
+    ours, _ = run_system(system, backend="fmu", stop_time=2.0, algorithm="jacobi", record=["plant.q_true"])
+    assert len(theirs) == 2001
+    # fmpy.ssp labels the values after its step k with t_k (they belong to t_k+1)
+    # (the different first step leaves the quantized loops a few 1e-5 rad apart: 1e-4)
+    np.testing.assert_allclose(theirs["plant.q_true"][-501:-1], ours["plant.q_true"][-500:], atol=1e-4)
+    assert np.max(np.abs(theirs["plant.q"] - theirs["trajectory.q_d"])) < 2e-3
+
+
+# -- recording, metadata, interruption, clean-up ------------------------------------------
+def _extracted_dirs() -> set[str]:
+    import tempfile
+
+    tmp = Path(tempfile.gettempdir())
+    return {p.name for p in tmp.glob("tmp*") if (p / "modelDescription.xml").exists()}
+
+
+def test_run_writes_csv_and_metadata_and_cleans_up(system, tmp_path):
+    from fmpy.util import read_csv
+
+    before = _extracted_dirs()
+    out = tmp_path / "run.csv"
+    r = cosim("run", system, "--stop-time", "1", "--output", out, "--record", "plant.q,controller.u",
+              "--parameter-set", "S2", "--set", "controller.k_1=25")
+    assert r.returncode == 0, r.stderr
+    data = read_csv(out)
+    assert data.dtype.names == ("time", "plant.q", "controller.u") and len(data) == 1001
+    meta = json.loads(out.with_suffix(".meta.json").read_text())
+    assert meta["status"] == "completed" and meta["steps"] == 1000 and meta["algorithm"] == "gauss-seidel"
+    assert meta["parameters"]["controller"]["k_1"] == 25.0 and meta["parameters"]["plant"]["friction_scale"] == 1.4
+    assert set(meta["fmu_sha256"]) == {"trajectory", "plant", "controller", "estimator"}
+    assert "fmpy" in meta["versions"] and meta["wall_time_s"] > 0
+    assert _extracted_dirs() <= before
+
+
+def test_ctrl_c_keeps_what_was_recorded(system, tmp_path):
+    from fmpy.util import read_csv
+
+    before = _extracted_dirs()
+    out = tmp_path / "long.csv"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", str(system), "--stop-time", "600",
+                          "--output", str(out), "--record", "plant.q"], env=env, cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and (not out.exists() or out.stat().st_size < 2000):
+        time.sleep(0.2)
+    rows_while_running = len(read_csv(out))  # readable while the run goes on
+    assert rows_while_running > 10
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    data = read_csv(out)
+    assert len(data) >= rows_while_running
+    assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "interrupted"
+    assert _extracted_dirs() <= before
+
+
+def test_realtime_pacing_reports_rtf(system):
+    r = cosim("run", system, "--stop-time", "0.5", "--realtime", "2", "--backend", "inprocess")
+    assert r.returncode == 0, r.stderr
+    assert "target RTF 2" in r.stdout and "measured" in r.stdout and "p99" in r.stdout
+
+
+# -- bad input: one line, exit status 2 ----------------------------------------------------
+def _broken(tmp_path: Path, system: Path, name: str, edit) -> Path:
+    folder = tmp_path / name
+    with zipfile.ZipFile(system) as z:
+        z.extractall(folder)
+    edit(folder)
+    return folder
+
+
+def _loop(folder: Path) -> None:
+    ssd = folder / "SystemStructure.ssd"
+    text = ssd.read_text().replace('startElement="plant" startConnector="q" endElement="estimator"',
+                                   'startElement="controller" startConnector="u" endElement="estimator"')
+    ssd.write_text(text)
+
+
+BAD = {
+    "unknown component": (["--set", "robot.x=1"], "no component 'robot'"),
+    "unknown variable": (["--set", "plant.sigma_9=1"], "no variable 'sigma_9'"),
+    "out of range": (["--set", "plant.J=-1"], "J"),
+    "not a number": (["--set", "plant.J=nan"], "finite"),
+    "negative stop time": (["--stop-time", "-1"], "positive"),
+    "zero step": (["--step", "0"], "positive"),
+    "unknown parameter set": (["--parameter-set", "S9"], "no parameter set 'S9'"),
+}
+
+
+@pytest.mark.parametrize("case", BAD)
+def test_bad_run_arguments(system, case):
+    args, message = BAD[case]
+    r = cosim("run", system, *args, *([] if "--stop-time" in args else ["--stop-time", "0.1"]))
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("case", ["missing", "not a zip", "no ssd", "bad xml", "missing fmu", "algebraic loop"])
+def test_bad_system_files(system, tmp_path, case):
+    if case == "missing":
+        path, message = tmp_path / "nope.ssp", "does not exist"
+    elif case == "not a zip":
+        path = tmp_path / "text.ssp"
+        path.write_text("hello")
+        message = "not an SSP archive"
+    elif case == "no ssd":
+        path = tmp_path / "empty.ssp"
+        with zipfile.ZipFile(path, "w") as z:
+            z.writestr("readme.txt", "x")
+        message = "no SystemStructure.ssd"
+    elif case == "bad xml":
+        path = _broken(tmp_path, system, "badxml", lambda f: (f / "SystemStructure.ssd").write_text("<ssd:Sys"))
+        message = "not a valid SSP system description"
+    elif case == "missing fmu":
+        path = _broken(tmp_path, system, "nofmu", lambda f: (f / "resources" / "BallScrewPlant.fmu").unlink())
+        message = "BallScrewPlant.fmu is missing"
+    else:
+        path = _broken(tmp_path, system, "loop", _loop)
+        message = "algebraic loop"
+    r = cosim("run", path, "--stop-time", "0.1")
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr, r.stderr
+
+
+def test_bad_compare_arguments(system, tmp_path):
+    r = cosim("compare", "--scenario", "S9", "--system", system, "--out", tmp_path)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "S9" in r.stderr
+
+
+def test_algebraic_loop_is_named(system, tmp_path):
+    path = _broken(tmp_path, system, "loop2", _loop)
+    with pytest.raises(UsageError, match=r"algebraic loop .*estimator\.T_d_hat.*controller\.u|"
+                                         r"algebraic loop .*controller\.u.*estimator\.T_d_hat"):
+        run_system(path, stop_time=0.1, backend="inprocess")
+
+
+# -- the comparison -------------------------------------------------------------------------
+def test_compare_writes_results_and_report(system, tmp_path):
+    r = cosim("compare", "--scenario", "S4", "--system", system, "--out", tmp_path, "--stop-time", "4")
+    assert r.returncode == 0, r.stderr
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert results["reference"] == "R1" and results["window"] == [2.0, 4.0]
+    assert set(results["scenarios"]["S4"]) == {"AB", "ABFO", "ABFORO", "oracle"}
+    for row in results["scenarios"]["S4"].values():
+        assert set(row) >= {"rms_error", "max_error", "rms_u"} and all(np.isfinite(list(row.values())))
+    report = (tmp_path / "report.md").read_text()
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert len(pngs) == 6 and all(f"]({p})" in report for p in pngs)
+    assert "S4" in r.stdout and "report:" in r.stdout
