@@ -89,7 +89,9 @@ def compare(scenarios: Sequence[str] = ("S1", "S2", "S3", "S4"), reference: str 
     bar = None
     if show_progress:
         from tqdm import tqdm
-        bar = tqdm(total=total, unit="step", unit_scale=True, desc=f"compare {reference}", dynamic_ncols=True)
+        # disable=None: a bar on a terminal, none in a log file
+        bar = tqdm(total=total, unit="step", unit_scale=True, desc=f"compare {reference}", dynamic_ncols=True,
+                   disable=None)
     stop = threading.Event()
 
     def poll():
