@@ -139,19 +139,37 @@ def run_system(path: str | Path, *, stop_time: float | None = None, step: float 
             "versions": _versions(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         }
         meta_path = Path(output).with_suffix(".meta.json") if output else None
+        mat = output is not None and Path(output).suffix.lower() == ".mat"
+        csv_path = None if mat else output
         try:
-            result, stats = master.run(desc.start_time, stop, record, csv_path=output, progress=progress, pacer=pacer)
+            result, stats = master.run(desc.start_time, stop, record, csv_path=csv_path, progress=progress, pacer=pacer)
         except BaseException as exc:
             info.update({"status": "failed", "error": str(exc), "wall_time_s": time.time() - t0})
+            if mat and getattr(exc, "result", None) is not None:
+                write_mat(output, exc.result)  # what was recorded up to the failure
             if meta_path:
                 _write_json(meta_path, info)
             raise
+        if mat:
+            write_mat(output, result)
         info.update({"status": "interrupted" if stats.interrupted else "completed", "steps": stats.steps,
                      "stop_reached": desc.start_time + stats.steps * h,
                      "wall_time_s": stats.wall_time, "realtime": stats.realtime})
         if meta_path:
             _write_json(meta_path, info)
         return result, info
+
+
+def write_mat(path: str | Path, result) -> None:
+    """A MATLAB file: ``time`` and one struct per component (``plant.q`` -> ``plant.q``)."""
+    from scipy.io import savemat
+
+    data: dict[str, Any] = {"time": result["time"]}
+    for name in result.dtype.names[1:]:
+        comp, var = name.split(".", 1)
+        data.setdefault(comp, {})[var] = result[name]
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    savemat(str(path), data, do_compression=True)
 
 
 def _versions() -> dict[str, str]:

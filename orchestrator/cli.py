@@ -121,7 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--algorithm", choices=["gauss-seidel", "jacobi"], default="gauss-seidel")
     p.add_argument("--realtime", nargs="?", const=1.0, type=_positive_float, metavar="RTF",
                    help="pace to a real-time factor (default 1)")
-    p.add_argument("--output", metavar="OUT.csv", help="stream the recorded variables to a CSV (fmpy layout)")
+    p.add_argument("--output", metavar="OUT.csv|OUT.mat",
+                   help="stream the recorded variables to a CSV (fmpy layout), or write a MATLAB .mat at the end")
     p.add_argument("--record", metavar="A,B,..", help="comma-separated comp.var to record (default: all outputs)")
     p.add_argument("--backend", choices=["fmu", "inprocess"], default="fmu",
                    help="run the FMUs (default) or the same models in process")

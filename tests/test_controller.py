@@ -183,3 +183,16 @@ def test_nan_input_is_refused():
     ctrl = BacksteppingController()
     with pytest.raises(InputError, match="q_dot = nan"):
         ctrl.output(ControllerInputs(0, 0, 0, 0, math.nan))
+
+
+def test_leakage_pulls_estimates_back_at_its_rate():
+    # sigma-modification alone (all gammas 0): alpha_hat' = -leakage (alpha_hat - alpha_hat_0),
+    # stepped explicitly: the distance shrinks by (1 - leakage dt) per step (exact to 1e-12)
+    cp = ControllerParams(mode=ABFO, gamma_0=0.0, gamma_3=0.0, gamma_4=0.0, leakage=10.0)
+    ctrl = BacksteppingController(cp)
+    a0 = cp.alpha0_nominal
+    ctrl.alpha0_hat = 2.0 * a0
+    x = ControllerInputs(0.0, 0.0, 0.0, 0.0, 0.0)
+    for _ in range(300):
+        ctrl.step(x, 1e-3)
+    assert ctrl.alpha0_hat - a0 == pytest.approx(a0 * (1 - 10.0 * 1e-3) ** 300, rel=1e-12)

@@ -154,6 +154,18 @@ def test_run_writes_csv_and_metadata_and_cleans_up(system, tmp_path):
     assert _extracted_dirs() <= before
 
 
+def test_mat_output(system, tmp_path):
+    from scipy.io import loadmat
+
+    out = tmp_path / "run.mat"
+    result, info = run_system(system, stop_time=0.5, output=out, record=["plant.q", "controller.u"])
+    mat = loadmat(out, squeeze_me=True, struct_as_record=False)
+    np.testing.assert_array_equal(mat["time"], result["time"])
+    np.testing.assert_array_equal(mat["plant"].q, result["plant.q"])
+    np.testing.assert_array_equal(mat["controller"].u, result["controller.u"])
+    assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "completed"
+
+
 def test_ctrl_c_keeps_what_was_recorded(system, tmp_path):
     from fmpy.util import read_csv
 
