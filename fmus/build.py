@@ -318,14 +318,17 @@ def _build_one(block_class, snapshot: Path, package: str, template: Path, build_
                 "slave_module": script_module, "pythonfmu": pythonfmu.__version__,
                 "sources": [name for name, _ in _sources(snapshot / "models", snapshot / "slaves")]}
         partial = target.with_name(f".{target.name}.partial")
-        with zipfile.ZipFile(raw) as src, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
-            for item in src.infolist():
-                data = src.read(item.filename)
-                if item.filename == MODEL_DESCRIPTION:
-                    data = _fix_model_description(data, block_class, build_hash)
-                dst.writestr(item.filename, data)
-            dst.writestr(BUILD_INFO, json.dumps(info, indent=1))
-        partial.replace(target)
+        try:
+            with zipfile.ZipFile(raw) as src, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
+                for item in src.infolist():
+                    data = src.read(item.filename)
+                    if item.filename == MODEL_DESCRIPTION:
+                        data = _fix_model_description(data, block_class, build_hash)
+                    dst.writestr(item.filename, data)
+                dst.writestr(BUILD_INFO, json.dumps(info, indent=1))
+            partial.replace(target)
+        finally:
+            partial.unlink(missing_ok=True)  # only left when the rewrite failed
     finally:
         sys.path[:] = saved_path  # the builder leaves the staging folder on sys.path
 

@@ -119,6 +119,8 @@ def run_system(path: str | Path, *, stop_time: float | None = None, step: float 
                output: str | Path | None = None, realtime: float | None = None,
                backend: str = "fmu", progress=None):
     """Run a system file with the fmpy-based master; returns (result, info)."""
+    if output is not None:
+        _check_output(Path(output))
     with open_system(path, backend, parameter_sets, overrides) as system:
         desc = system.description
         stop = stop_time if stop_time is not None else (desc.stop_time if desc.stop_time is not None else 1.0)
@@ -158,6 +160,20 @@ def run_system(path: str | Path, *, stop_time: float | None = None, step: float 
         if meta_path:
             _write_json(meta_path, info)
         return result, info
+
+
+def _check_output(path: Path) -> None:
+    """Refuse an output the run could not write, before anything runs."""
+    if path.is_dir():
+        raise UsageError(f"--output {path} is a folder; give a file name ending in .csv or .mat")
+    if path.suffix.lower() not in (".csv", ".mat"):
+        raise UsageError(f"--output {path}: the name must end in .csv or .mat")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "a"):
+            pass
+    except OSError as exc:
+        raise UsageError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
 def write_mat(path: str | Path, result) -> None:

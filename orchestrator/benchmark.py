@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fmus.models.plant import PlantParams
+from fmus.models.trajectory import REFERENCES as TRAJECTORIES
 
 STEP = 1e-3
 STOP_TIME = 40.0
@@ -30,9 +31,8 @@ SCENARIO_TEXT = {
     "S4": "S1 plus ripple 0.02 sin(4 q) N m and a 0.05 N m load step at t = 25 s",
 }
 REFERENCES: dict[str, dict[str, float]] = {
-    "R1": {"trajectory.shape": 0, "trajectory.amplitude": 0.05, "trajectory.frequency": 0.2},
-    "R2": {"trajectory.shape": 0, "trajectory.amplitude": 0.2, "trajectory.frequency": 0.25},
-    "R3": {"trajectory.shape": 0, "trajectory.amplitude": 0.5, "trajectory.frequency": 0.5},
+    name: {f"trajectory.{k}": getattr(p, k) for k in ("shape", "amplitude", "frequency")}
+    for name, p in TRAJECTORIES.items()
 }
 MODES: dict[str, dict[str, float]] = {
     "AB": {"controller.mode": 0},
@@ -40,6 +40,10 @@ MODES: dict[str, dict[str, float]] = {
     "ABFORO": {"controller.mode": 2},
     "oracle": {"controller.mode": 3},
 }
+
+#: component name in the shipped systems -> model identifier
+COMPONENTS = {"trajectory": "Trajectory", "plant": "BallScrewPlant", "controller": "BacksteppingController",
+              "estimator": "DekfRnnEstimator"}
 
 CONNECTIONS = [
     "trajectory.q_d -> controller.q_d",

@@ -71,8 +71,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     scenarios = ["S1", "S2", "S3", "S4"] if args.scenario == "all" else [args.scenario]
     if args.system == DEFAULT_SYSTEM and not Path(DEFAULT_SYSTEM).exists():
         _cmd_build(argparse.Namespace(fmu_dir="fmus/dist", force=False, system=DEFAULT_SYSTEM))
-    results = compare(scenarios, args.reference, _overrides(args.set), args.out, args.system,
-                      backend=args.backend, stop_time=args.stop_time, jobs=args.jobs)
+    try:
+        results = compare(scenarios, args.reference, _overrides(args.set), args.out, args.system,
+                          backend=args.backend, stop_time=args.stop_time, jobs=args.jobs)
+    except KeyboardInterrupt:
+        print("cosim: compare interrupted; no results written", file=sys.stderr)
+        return 130
     print(format_table(results))
     print(f"\nreport: {Path(args.out) / 'report.md'}  (results: {Path(args.out) / 'results.json'})")
     return 0
@@ -96,6 +100,16 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text} must be at least 1")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -135,13 +149,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/compare", help="output folder (default results/compare)")
     p.add_argument("--system", default=DEFAULT_SYSTEM, help=f"system file (default {DEFAULT_SYSTEM})")
     p.add_argument("--stop-time", type=_positive_float, default=40.0, help="seconds per run (default 40)")
-    p.add_argument("--jobs", type=int, help="parallel processes (default: one per core)")
+    p.add_argument("--jobs", type=_positive_int, help="parallel processes (default: one per core)")
     p.add_argument("--backend", choices=["fmu", "inprocess"], default="fmu")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("demo-plant", help="simulate the plant under a torque profile, print a summary, write a plot")
     p.add_argument("--out", default="results/plant", help="output folder (default: results/plant)")
-    p.add_argument("--stop-time", type=float, default=10.0, help="seconds to simulate (default 10)")
+    p.add_argument("--stop-time", type=_positive_float, default=10.0, help="seconds to simulate (default 10)")
     p.set_defaults(func=_cmd_demo_plant)
     return parser
 

@@ -18,10 +18,11 @@ from typing import Sequence
 
 import numpy as np
 
-from .benchmark import RECORD, SCENARIO_TEXT, SCENARIOS, STEP, STOP_TIME, WINDOW, metrics
+from .benchmark import MODES as MODE_SETS
+from .benchmark import RECORD, SCENARIO_TEXT, SCENARIOS, STEP, STOP_TIME, WINDOW, metrics, oracle_parameters
 from .errors import UsageError
 
-MODES = ("AB", "ABFO", "ABFORO", "oracle")
+MODES = tuple(MODE_SETS)
 PLOT_EVERY = 10  # keep every 10th sample (10 ms) for the figures
 
 # the paper's claims as sized in DESIGN.md section 6: (scenario, mode, versus, factor)
@@ -40,6 +41,17 @@ def _parameter_sets(scenario: str, reference: str, mode: str) -> list[str]:
     return [scenario, reference, f"oracle-{scenario}" if mode == "oracle" else mode]
 
 
+def run_overrides(scenario: str, mode: str, overrides: dict) -> dict:
+    """The overrides of one run. The oracle's nominal model follows the plant's true
+    friction, including any plant override the user gave (explicit controller
+    overrides still win)."""
+    if mode != "oracle":
+        return dict(overrides)
+    plant = {k.split(".", 1)[1]: v for k, v in {**SCENARIOS[scenario], **overrides}.items()
+             if k.startswith("plant.")}
+    return {**oracle_parameters(plant), **overrides}
+
+
 def run_one(system: str, scenario: str, reference: str, mode: str, overrides: dict, backend: str,
             stop_time: float) -> dict:
     from .api import run_system
@@ -55,7 +67,10 @@ def run_one(system: str, scenario: str, reference: str, mode: str, overrides: di
             state["last"] = k
 
     result, info = run_system(system, stop_time=stop_time, parameter_sets=_parameter_sets(scenario, reference, mode),
-                              overrides=overrides, record=RECORD, backend=backend, progress=progress)
+                              overrides=run_overrides(scenario, mode, overrides), record=RECORD, backend=backend,
+                              progress=progress)
+    if info["status"] != "completed":  # Ctrl-C reached this run: a truncated run is not a result
+        raise KeyboardInterrupt(f"{scenario} {mode} stopped at t = {info['stop_reached']:g} s")
     if counter is not None:
         with counter.get_lock():
             counter.value += info["steps"] - state["last"]
@@ -102,22 +117,29 @@ def compare(scenarios: Sequence[str] = ("S1", "S2", "S3", "S4"), reference: str 
             stop.wait(0.3)
 
     poller = threading.Thread(target=poll, daemon=True)
-    poller.start()
     t0 = time.time()
     try:
         if jobs > 1:
-            with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(counter,)) as pool:
+            pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(counter,))
+            try:
                 futures = {pool.submit(run_one, system, s, reference, m, overrides or {}, backend, stop_time): (s, m)
                            for s, m in runs}
+                poller.start()  # after the workers are forked: no thread holds a lock across fork
                 for f in as_completed(futures):
                     outcomes[futures[f]] = f.result()
+            except BaseException:
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+            pool.shutdown(wait=True)
         else:
             _init_worker(counter)
+            poller.start()
             for s, m in runs:
                 outcomes[s, m] = run_one(system, s, reference, m, overrides or {}, backend, stop_time)
     finally:
         stop.set()
-        poller.join()
+        if poller.is_alive():
+            poller.join()
         if bar is not None:
             bar.n = counter.value
             bar.close()

@@ -100,9 +100,12 @@ class FMUComponent(Component):
         self._types = {v.name: v.type for v in md.modelVariables}
         try:
             self._dir = Path(tempfile.mkdtemp(prefix=f"fmu_{self.model_identifier}_"))
-            extract(str(self.path), self._dir)
-            self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(self._dir),
-                                  modelIdentifier=self.model_identifier, instanceName=name)
+            try:
+                extract(str(self.path), self._dir)
+                self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(self._dir),
+                                      modelIdentifier=self.model_identifier, instanceName=name)
+            except Exception as exc:  # fmpy raises plain Exception (no binary for this platform, ...)
+                raise UsageError(f"{name}: {self.path.name} cannot be loaded here: {exc}") from None
             self._callbacks = self._make_callbacks()
             n = len(self.messages)
             try:

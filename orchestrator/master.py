@@ -208,10 +208,17 @@ class Master:
         names = list(record) if record is not None else [
             f"{c.name}.{o}" for c in self.components for o in c.outputs()]
         readers = self._readers(names)
-        recorder = Recorder(names, csv_path)
-        n = int(round((stop_time - start_time) / self.step))
+        steps = (stop_time - start_time) / self.step
+        n = int(round(steps))
         if n < 1 and stop_time > start_time:
             raise UsageError(f"stop time {stop_time} is shorter than one step ({self.step:g} s)")
+        if abs(steps - n) > 1e-9 * max(1.0, steps):
+            raise UsageError(f"the run from {start_time:g} s to {stop_time:g} s is not a whole number of "
+                             f"{self.step:g} s steps; choose a stop time that is")
+        try:
+            recorder = Recorder(names, csv_path)
+        except OSError as exc:
+            raise UsageError(f"cannot write {csv_path}: {exc.strerror or exc}") from None
         stats = RunStats()
         h = self.step
         t0 = _time.perf_counter()
@@ -234,9 +241,9 @@ class Master:
                     stats.interrupted = True
                     break
                 t = start_time + k * h
-                recorder.append(t, self.exchange(readers))
                 if pacer is not None:
-                    pacer.wait(t)
+                    pacer.wait(t)  # the step starts (and samples) at its deadline
+                recorder.append(t, self.exchange(readers))
                 for comp in self.components:
                     comp.do_step(t, h)
                 stats.steps = k + 1
@@ -264,6 +271,11 @@ class Master:
         return result, stats
 
     def _readers(self, names: Sequence[str]):
+        seen = set()
+        for full in names:
+            if full in seen:
+                raise UsageError(f"recorded variable {full!r} is named twice")
+            seen.add(full)
         per_comp: dict[str, list[str]] = defaultdict(list)
         order = []
         for full in names:

@@ -5,9 +5,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .benchmark import MODES as MODE_SETS
 from .benchmark import SCENARIO_TEXT
 
-MODES = ("AB", "ABFO", "ABFORO", "oracle")
+MODES = tuple(MODE_SETS)
 
 
 def _plt():

@@ -12,12 +12,10 @@ from typing import Callable
 
 import numpy as np
 
-from .benchmark import CONNECTIONS, RECORD, STEP, STOP_TIME, metrics, parameter_set, split_by_component
+from .benchmark import COMPONENTS, CONNECTIONS, RECORD, STEP, STOP_TIME, metrics, parameter_set, split_by_component
 from .components import BlockComponent
 from .master import Connection, Master, RunStats
 
-COMPONENTS = {"trajectory": "Trajectory", "plant": "BallScrewPlant", "controller": "BacksteppingController",
-              "estimator": "DekfRnnEstimator"}
 
 
 def closed_loop_master(algorithm: str = "gauss-seidel", step: float = STEP,

@@ -50,6 +50,7 @@ class ParameterSet:
     name: str
     values: dict[str, Any]  # variable -> value (relative to the component)
     source: str | None = None  # the .ssv path inside the SSP, if any
+    types: dict[str, str] = field(default_factory=dict)  # variable -> Real | Integer (default: Real)
 
 
 @dataclass
@@ -69,13 +70,6 @@ class SystemDescription:
     stop_time: float | None = None
     step: float | None = None
     root: Path | None = None  # the folder the sources are relative to
-
-    def component(self, name: str) -> ComponentDescription:
-        for c in self.components:
-            if c.name == name:
-                return c
-        raise UsageError(f"system {self.name!r} has no component {name!r}; "
-                         f"components: {', '.join(c.name for c in self.components)}")
 
     def parameter_set_names(self) -> list[str]:
         seen: list[str] = []
@@ -108,6 +102,7 @@ class SystemDescription:
 # -- writing -------------------------------------------------------------------------
 
 def ssv_document(name: str, values: dict[str, Any], types: dict[str, str] | None = None) -> bytes:
+    """An SSV file; ``types`` gives Real or Integer per variable (else from the value's type)."""
     types = types or {}
     root = etree.Element(_q("ssv", "ParameterSet"), nsmap={"ssv": NS["ssv"], "ssc": NS["ssc"]},
                          version="1.0", name=name)
@@ -161,7 +156,7 @@ def write_ssp(path: str | Path, system: SystemDescription, files: dict[str, Path
         z.writestr("SystemStructure.ssd", ssd_document(system))
         for comp in system.components:
             for ps in comp.parameter_sets:
-                z.writestr(ps.source, ssv_document(ps.name, ps.values))
+                z.writestr(ps.source, ssv_document(ps.name, ps.values, ps.types))
         for arcname, local in files.items():
             z.write(local, arcname)
     tmp.replace(path)  # atomic: a half-written archive never has the final name
@@ -229,19 +224,26 @@ def read_ssv(path: Path) -> ParameterSet:
     root = _parse(path, "SSV parameter file")
     if root.tag != _q("ssv", "ParameterSet"):
         raise UsageError(f"{path} is not an SSV parameter set (root element {etree.QName(root).localname})")
+    ps = _parameter_set(root, str(path))
+    ps.name = root.get("name") or path.stem
+    return ps
+
+
+def _parameter_set(element, where: str) -> ParameterSet:
+    """An ssv:ParameterSet element (a file's root or inline in an .ssd)."""
     values: dict[str, Any] = {}
-    for p in root.iterfind("ssv:Parameters/ssv:Parameter", NS):
+    for p in element.iterfind("ssv:Parameters/ssv:Parameter", NS):
         name = p.get("name")
         typed = next(iter(p), None)
         if name is None or typed is None or typed.get("value") is None:
-            raise UsageError(f"{path}: a parameter has no name or no typed value")
+            raise UsageError(f"{where}: a parameter has no name or no typed value")
         kind = etree.QName(typed).localname
         raw = typed.get("value")
         try:
             values[name] = {"Real": float, "Integer": int, "Boolean": lambda s: s in ("true", "1")}.get(kind, str)(raw)
         except ValueError:
-            raise UsageError(f"{path}: parameter {name} has value {raw!r}, not a {kind}") from None
-    return ParameterSet(root.get("name") or path.stem, values)
+            raise UsageError(f"{where}: parameter {name} has value {raw!r}, not a {kind}") from None
+    return ParameterSet(element.get("name") or "inline", values)
 
 
 def _float(el, attr: str, default=None):
@@ -284,11 +286,7 @@ def read_ssd(ssd: Path) -> SystemDescription:
                 inline = b.find("ssd:ParameterValues/ssv:ParameterSet", NS)
                 if inline is None:
                     continue
-                tmp = etree.ElementTree(inline)
-                ps = ParameterSet(inline.get("name") or "inline", {})
-                for p in tmp.iterfind("ssv:Parameters/ssv:Parameter", NS):
-                    typed = next(iter(p))
-                    ps.values[p.get("name")] = float(typed.get("value"))
+                ps = _parameter_set(inline, f"{ssd}: component {name}")
             comp.parameter_sets.append(ps)
         components.append(comp)
     names = {c.name for c in components}

@@ -17,16 +17,10 @@ from pathlib import Path
 
 from fmus.models.blocks import BLOCKS
 
-from .benchmark import CONNECTIONS, MODES, REFERENCES, SCENARIOS, STEP, STOP_TIME, oracle_parameters
+from .benchmark import COMPONENTS, CONNECTIONS, MODES, REFERENCES, SCENARIOS, STEP, STOP_TIME, oracle_parameters
 from .master import Connection
 from .ssp import ComponentDescription, Connector, ParameterSet, SystemDescription, write_ssp
 
-COMPONENTS = {
-    "trajectory": "Trajectory",
-    "plant": "BallScrewPlant",
-    "controller": "BacksteppingController",
-    "estimator": "DekfRnnEstimator",
-}
 DEFAULT_MODE = "ABFORO"
 
 
@@ -62,7 +56,9 @@ def ballscrew_description() -> SystemDescription:
     for name, model in COMPONENTS.items():
         block = BLOCKS[model]
         connectors = [Connector(v.name, v.causality, v.type) for v in block.signals]
-        psets = [ParameterSet(set_name, values, f"resources/{name}_{set_name}.ssv")
+        types = {v.name: v.type for v in block.variables()}
+        psets = [ParameterSet(set_name, values, f"resources/{name}_{set_name}.ssv",
+                              {k: types[k] for k in values})
                  for set_name, values in sets.get(name, [])]
         comps.append(ComponentDescription(name, f"resources/{model}.fmu", connectors, psets))
     conns = [(c.src, c.src_var, c.dst, c.dst_var) for c in map(Connection.parse, CONNECTIONS)]

@@ -48,7 +48,7 @@ def test_oracle_in_the_nominal_case(rms):
 
 
 def test_rnn_and_error_estimator_do_not_hurt_in_the_nominal_case(rms):
-    # measured: ABFORO / ABFO = 1.002
+    # measured: ABFORO / ABFO = 1.004
     assert rms["S1", "ABFORO"] <= 1.05 * rms["S1", "ABFO"]
 
 

@@ -185,14 +185,17 @@ def test_nan_input_is_refused():
         ctrl.output(ControllerInputs(0, 0, 0, 0, math.nan))
 
 
-def test_leakage_pulls_estimates_back_at_its_rate():
-    # sigma-modification alone (all gammas 0): alpha_hat' = -leakage (alpha_hat - alpha_hat_0),
-    # stepped explicitly: the distance shrinks by (1 - leakage dt) per step (exact to 1e-12)
-    cp = ControllerParams(mode=ABFO, gamma_0=0.0, gamma_3=0.0, gamma_4=0.0, leakage=10.0)
+@pytest.mark.parametrize("mode, name", [(ABFO, "alpha0_hat"), (ABFO, "alpha3_hat"), (ABFO, "alpha4_hat"),
+                                        (0, "alpha4_hat")])
+def test_leakage_pulls_estimates_back_at_its_rate(mode, name):
+    # sigma-modification alone (y_2 = 0, so the laws are silent): alpha_hat' =
+    # -leakage (alpha_hat - alpha_hat_0), stepped explicitly: the distance shrinks by
+    # (1 - leakage dt) per step (exact to 1e-12)
+    cp = ControllerParams(mode=mode, leakage=10.0)
     ctrl = BacksteppingController(cp)
-    a0 = cp.alpha0_nominal
-    ctrl.alpha0_hat = 2.0 * a0
+    start = getattr(ctrl, name)
+    setattr(ctrl, name, 2.0 * start)
     x = ControllerInputs(0.0, 0.0, 0.0, 0.0, 0.0)
     for _ in range(300):
-        ctrl.step(x, 1e-3)
-    assert ctrl.alpha0_hat - a0 == pytest.approx(a0 * (1 - 10.0 * 1e-3) ** 300, rel=1e-12)
+        assert ctrl.step(x, 1e-3).y_2 == 0.0
+    assert getattr(ctrl, name) - start == pytest.approx(start * (1 - 10.0 * 1e-3) ** 300, rel=1e-12)

@@ -60,12 +60,13 @@ def references():
 
 @pytest.mark.parametrize("name", PROFILES)
 def test_open_loop_matches_radau(name, references):
-    # default sub-stepping (0.1 ms): position error below 1e-6 rad over 2 s
+    # default sub-stepping (0.1 ms) over 2 s; required: position error below 1e-6 rad.
+    # Measured: q 1.3e-8 / 3.1e-9 / 1.5e-8 rad, q_dot <= 6e-8 rad/s, z <= 2e-9 rad.
     out = simulate(IDEAL, PROFILES[name], 2000)
     ref = references[name]
-    assert np.max(np.abs(out[:, 0] - ref[:, 0])) < 1e-6
-    assert np.max(np.abs(out[:, 1] - ref[:, 1])) < 1e-5
-    assert np.max(np.abs(out[:, 2] - ref[:, 2])) < 1e-7
+    assert np.max(np.abs(out[:, 0] - ref[:, 0])) < 1e-7
+    assert np.max(np.abs(out[:, 1] - ref[:, 1])) < 5e-7
+    assert np.max(np.abs(out[:, 2] - ref[:, 2])) < 2e-8
 
 
 def test_error_converges_at_second_order(references):

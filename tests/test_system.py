@@ -31,10 +31,18 @@ def system(tmp_path_factory) -> Path:
     return build_system(out / "dist", out / "ballscrew.ssp")
 
 
-def cosim(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
+def cosim(*args, timeout=300, tmpdir=None, **kw) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
+    if tmpdir is not None:  # where the run extracts FMUs and archives (to check the clean-up)
+        env["TMPDIR"] = str(tmpdir)
     return subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True,
                           text=True, timeout=timeout, env=env, cwd=kw.get("cwd", ROOT))
+
+
+def fresh_tmpdir(tmp_path: Path) -> Path:
+    d = tmp_path / "TMPDIR"
+    d.mkdir()
+    return d
 
 
 # -- the system file ---------------------------------------------------------------------
@@ -129,20 +137,13 @@ def test_runs_unchanged_in_fmpy_ssp(system):
 
 
 # -- recording, metadata, interruption, clean-up ------------------------------------------
-def _extracted_dirs() -> set[str]:
-    import tempfile
-
-    tmp = Path(tempfile.gettempdir())
-    return {p.name for p in tmp.glob("tmp*") if (p / "modelDescription.xml").exists()}
-
-
 def test_run_writes_csv_and_metadata_and_cleans_up(system, tmp_path):
     from fmpy.util import read_csv
 
-    before = _extracted_dirs()
+    tmpdir = fresh_tmpdir(tmp_path)
     out = tmp_path / "run.csv"
     r = cosim("run", system, "--stop-time", "1", "--output", out, "--record", "plant.q,controller.u",
-              "--parameter-set", "S2", "--set", "controller.k_1=25")
+              "--parameter-set", "S2", "--set", "controller.k_1=25", tmpdir=tmpdir)
     assert r.returncode == 0, r.stderr
     data = read_csv(out)
     assert data.dtype.names == ("time", "plant.q", "controller.u") and len(data) == 1001
@@ -151,7 +152,7 @@ def test_run_writes_csv_and_metadata_and_cleans_up(system, tmp_path):
     assert meta["parameters"]["controller"]["k_1"] == 25.0 and meta["parameters"]["plant"]["friction_scale"] == 1.4
     assert set(meta["fmu_sha256"]) == {"trajectory", "plant", "controller", "estimator"}
     assert "fmpy" in meta["versions"] and meta["wall_time_s"] > 0
-    assert _extracted_dirs() <= before
+    assert list(tmpdir.iterdir()) == []  # the archive and the four FMUs were extracted there
 
 
 def test_mat_output(system, tmp_path):
@@ -169,9 +170,9 @@ def test_mat_output(system, tmp_path):
 def test_ctrl_c_keeps_what_was_recorded(system, tmp_path):
     from fmpy.util import read_csv
 
-    before = _extracted_dirs()
+    tmpdir = fresh_tmpdir(tmp_path)
     out = tmp_path / "long.csv"
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmpdir))
     p = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", str(system), "--stop-time", "600",
                           "--output", str(out), "--record", "plant.q"], env=env, cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -187,7 +188,7 @@ def test_ctrl_c_keeps_what_was_recorded(system, tmp_path):
     data = read_csv(out)
     assert len(data) >= rows_while_running
     assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "interrupted"
-    assert _extracted_dirs() <= before
+    assert list(tmpdir.iterdir()) == []
 
 
 def test_realtime_pacing_reports_rtf(system):
@@ -215,7 +216,11 @@ def _loop(folder: Path) -> None:
 BAD = {
     "unknown component": (["--set", "robot.x=1"], "no component 'robot'"),
     "unknown variable": (["--set", "plant.sigma_9=1"], "no variable 'sigma_9'"),
-    "out of range": (["--set", "plant.J=-1"], "J"),
+    "out of range": (["--set", "plant.J=-1"], "PlantParams.J = -1 kg.m2 is out of range"),
+    "integer expected": (["--set", "plant.dac_bits=12.5"], "dac_bits"),
+    "recorded twice": (["--record", "plant.q,plant.q"], "named twice"),
+    "output is a folder": (["--output", "/tmp"], "is a folder"),
+    "not a whole number of steps": (["--stop-time", "0.0025"], "whole number"),
     "not a number": (["--set", "plant.J=nan"], "finite"),
     "negative stop time": (["--stop-time", "-1"], "positive"),
     "zero step": (["--step", "0"], "positive"),
@@ -232,7 +237,17 @@ def test_bad_run_arguments(system, case):
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr, r.stderr
 
 
-@pytest.mark.parametrize("case", ["missing", "not a zip", "no ssd", "bad xml", "missing fmu", "algebraic loop"])
+def _strip_binaries(folder: Path) -> None:
+    fmu = folder / "resources" / "BallScrewPlant.fmu"
+    with zipfile.ZipFile(fmu) as z:
+        items = [(i, z.read(i)) for i in z.infolist() if not i.filename.startswith("binaries/")]
+    with zipfile.ZipFile(fmu, "w") as z:
+        for i, data in items:
+            z.writestr(i, data)
+
+
+@pytest.mark.parametrize("case", ["missing", "not a zip", "no ssd", "bad xml", "missing fmu", "fmu without binary",
+                                  "algebraic loop"])
 def test_bad_system_files(system, tmp_path, case):
     if case == "missing":
         path, message = tmp_path / "nope.ssp", "does not exist"
@@ -251,6 +266,9 @@ def test_bad_system_files(system, tmp_path, case):
     elif case == "missing fmu":
         path = _broken(tmp_path, system, "nofmu", lambda f: (f / "resources" / "BallScrewPlant.fmu").unlink())
         message = "BallScrewPlant.fmu is missing"
+    elif case == "fmu without binary":
+        path = _broken(tmp_path, system, "nobinary", _strip_binaries)
+        message = "BallScrewPlant.fmu cannot be loaded here"
     else:
         path = _broken(tmp_path, system, "loop", _loop)
         message = "algebraic loop"
@@ -260,9 +278,46 @@ def test_bad_system_files(system, tmp_path, case):
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr, r.stderr
 
 
-def test_bad_compare_arguments(system, tmp_path):
-    r = cosim("compare", "--scenario", "S9", "--system", system, "--out", tmp_path)
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "S9" in r.stderr
+@pytest.mark.parametrize("args, message", [
+    (["--scenario", "S9"], "S9"),
+    (["--jobs", "0"], "at least 1"),
+    (["--stop-time", "nan"], "positive finite"),
+])
+def test_bad_compare_arguments(system, tmp_path, args, message):
+    r = cosim("compare", "--system", system, "--out", tmp_path, *args)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and message in r.stderr, r.stderr
+
+
+def test_bad_demo_arguments(tmp_path):
+    r = cosim("demo-plant", "--stop-time", "-1", "--out", tmp_path)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "positive" in r.stderr
+
+
+def test_compare_ctrl_c_in_one_process(system, tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen([sys.executable, "-m", "orchestrator", "compare", "--system", str(system), "--jobs", "1",
+                          "--scenario", "S1", "--out", str(tmp_path)], env=env, cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(4.0)  # inside one of the runs
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "cosim: compare interrupted; no results written"
+    assert not (tmp_path / "results.json").exists()
+
+
+def test_oracle_row_follows_plant_overrides():
+    # compare's oracle and the in-process runner's oracle get the same nominal model
+    from orchestrator.benchmark import parameter_set
+    from orchestrator.compare import run_overrides
+
+    overrides = {"plant.T_c_scale": 1.2}
+    got = run_overrides("S3", "oracle", overrides)
+    want = parameter_set("S3", "R1", "oracle", overrides)
+    for k in ("T_c", "T_s", "sigma_0", "sigma_1", "sigma_2"):
+        assert got[f"controller.{k}"] == want[f"controller.{k}"]
+    assert got["controller.T_c"] == pytest.approx(0.088 * 1.2)  # the override replaces S3's 1.3
+    assert run_overrides("S3", "ABFO", overrides) == overrides
 
 
 def test_algebraic_loop_is_named(system, tmp_path):

@@ -61,7 +61,6 @@ class Block:
     def __init__(self) -> None:
         self._vars = {v.name: v for v in self.variables()}
         self.values: dict[str, float] = {v.name: v.start for v in self._vars.values()}
-        self._inputs = [v.name for v in self.signals if v.causality == "input"]
         self._lazy = {v.name for v in self.signals if v.causality == "output" and v.depends_on}
         self._dirty = True
         self.model: Any = None
@@ -150,8 +149,6 @@ class Block:
     def _evaluate(self) -> None:
         """Compute the feedthrough outputs from the current inputs."""
 
-    def _input_values(self) -> list[float]:
-        return [self.values[n] for n in self._inputs]
 
 
 def _out(name: str, unit: str, description: str, depends_on: tuple[str, ...] = ()) -> Variable:
@@ -184,14 +181,6 @@ class TrajectoryBlock(Block):
     def state(self):
         return {"block": self.model_identifier, "time": self.time, "values": dict(self.values),
                 "initialized": self.model is not None, "model": None}
-
-
-class _Stateless:
-    def state(self):
-        return None
-
-    def load_state(self, state):
-        pass
 
 
 class PlantBlock(Block):
@@ -242,7 +231,8 @@ class ControllerBlock(Block):
         _out("u", "N.m", "torque command (saturated at u_max)", _CTRL_IN),
         _out("y_1", "rad", "position error q - q_d", ("q", "q_d")),
         _out("y_2", "rad/s", "back-stepping error q_dot - a_1", ("q_d", "q_d_dot", "q", "q_dot")),
-        _out("T_f_hat", "N.m", "friction compensation applied", ("q_dot", "z_ff")),
+        # T_f_hat uses the observers advanced over the coming step, which take y_2
+        _out("T_f_hat", "N.m", "friction compensation applied", ("q_d", "q_d_dot", "q", "q_dot", "z_ff")),
         _out("z0_hat", "rad", "observer state z0_hat"),
         _out("z1_hat", "rad", "observer state z1_hat"),
         _out("alpha0_hat", "N.m/rad", "estimate of alpha_0 = sigma_0"),

@@ -48,10 +48,9 @@ from .friction import phi1, stribeck
 from .params import Params, param
 
 __all__ = ["ControllerParams", "BacksteppingController", "ControllerInputs", "ControllerOutputs",
-           "AB", "ABFO", "ABFORO", "ORACLE", "MODE_NAMES"]
+           "AB", "ABFO", "ABFORO", "ORACLE"]
 
 AB, ABFO, ABFORO, ORACLE = 0, 1, 2, 3
-MODE_NAMES = {AB: "AB", ABFO: "ABFO", ABFORO: "ABFORO", ORACLE: "oracle"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,13 +192,11 @@ class BacksteppingController:
         h = self.h(x.q_dot)
         u_bs = p.J * (-y_1 - p.k_2 * y_2 + a_1_dot)
         mode = p.mode
+        z0n, z1n = self.z0_hat, self.z1_hat
         if mode == ORACLE:
             T_f_hat = (p.alpha0_nominal * x.z_ff - p.alpha3_nominal * h * x.z_ff
                        + p.alpha4_nominal * x.q_dot)
             extra = x.T_d_ff
-        z0n, z1n = self.z0_hat, self.z1_hat
-        if mode == ORACLE:
-            pass
         else:
             T_f_hat = self.alpha4_hat * x.q_dot
             if mode != AB:

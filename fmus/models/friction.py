@@ -53,18 +53,6 @@ class LuGreParams(Params):
                 "the static friction torque must be at least the Coulomb torque"
             )
 
-    def scaled(self, *, T_c: float = 1.0, T_s: float = 1.0, sigma_0: float = 1.0,
-               sigma_1: float = 1.0, sigma_2: float = 1.0) -> "LuGreParams":
-        """These parameters with each multiplied by a factor (q_dot_s is kept)."""
-        return LuGreParams(
-            T_c=self.T_c * T_c,
-            T_s=self.T_s * T_s,
-            q_dot_s=self.q_dot_s,
-            sigma_0=self.sigma_0 * sigma_0,
-            sigma_1=self.sigma_1 * sigma_1,
-            sigma_2=self.sigma_2 * sigma_2,
-        )
-
 
 def phi1(x: float) -> float:
     """(1 - exp(-x)) / x, accurate for all x >= 0 (1 at x = 0)."""

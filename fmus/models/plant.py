@@ -29,7 +29,7 @@ import math
 from typing import NamedTuple
 
 from .errors import InputError, ParameterError
-from .friction import LuGreParams, phi1, phi2, stribeck
+from .friction import LuGreParams, friction_torque, phi1, phi2
 from .params import Params, param
 from .sensors import Actuator, ActuatorParams, CounterUnwrapper, Encoder, EncoderParams
 from .velocity import VelocityObserver, VelocityObserverParams
@@ -80,14 +80,12 @@ class PlantParams(Params):
     max_substep: float = param(1e-4, "s", "longest internal integration step", gt=0.0, le=1.0)
 
     def _check_relations(self) -> None:
-        self.friction()  # T_s >= T_c after scaling
-        self.encoder()   # counter wide enough
-        if self.T_s * self.T_s_scale * (1 + min(self.drift_amplitude, 0.0)) <= 0:
-            raise ParameterError("PlantParams.drift_amplitude makes T_s non-positive")
-        if abs(self.z0) > self.T_s * self.T_s_scale / self.sigma_0 * (1 + 1e-12):
+        f = self.friction()  # T_s >= T_c after scaling
+        self.encoder()       # counter wide enough
+        if abs(self.z0) > f.T_s / f.sigma_0 * (1 + 1e-12):
             raise ParameterError(
                 f"PlantParams.z0 = {self.z0:g} rad is outside the bristle bound "
-                f"T_s / sigma_0 = {self.T_s / self.sigma_0:g} rad"
+                f"T_s / sigma_0 = {f.T_s / f.sigma_0:g} rad (scale factors applied)"
             )
 
     def friction(self, t: float = 0.0) -> LuGreParams:
@@ -105,11 +103,6 @@ class PlantParams(Params):
             )
         except ParameterError as exc:
             raise ParameterError(f"PlantParams: with the scale factors applied, {exc}") from None
-
-    def nominal_friction(self) -> LuGreParams:
-        """The unscaled parameters: what a controller is told."""
-        return LuGreParams(T_c=self.T_c, T_s=self.T_s, q_dot_s=self.q_dot_s,
-                           sigma_0=self.sigma_0, sigma_1=self.sigma_1, sigma_2=self.sigma_2)
 
     def actuator(self) -> ActuatorParams:
         return ActuatorParams(k_t=self.k_t, k_amp=self.k_amp, v_max=self.v_max, dac_bits=self.dac_bits)
@@ -187,9 +180,7 @@ class BallScrewPlant:
     @property
     def T_f(self) -> float:
         """Friction torque now (N.m)."""
-        f = self.friction_params()
-        a = f.sigma_0 * abs(self.q_dot) / stribeck(self.q_dot, f.T_c, f.T_s, f.q_dot_s)
-        return f.sigma_0 * self.z + f.sigma_1 * (self.q_dot - a * self.z) + f.sigma_2 * self.q_dot
+        return friction_torque(self.z, self.q_dot, self.friction_params())
 
     @property
     def T_d(self) -> float:

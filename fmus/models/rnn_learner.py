@@ -69,7 +69,9 @@ class RnnParams(DekfParams):
     """Network and training settings (the DEKF fields come from :class:`DekfParams`).
 
     Defaults suit a torque residual of 0.01-0.1 N.m sampled at 1 kHz, inputs scaled
-    to O(1); the module docstring says why each was chosen.
+    to O(1); the module docstring says why each was chosen. The estimator FMU
+    overrides some of them (2 inputs, init_scale 0.02, R 1e-2): see
+    :class:`.estimator.EstimatorParams`.
     """
 
     n_inputs: int = param(3, "1", "network inputs (scaled to O(1) by the caller)", ge=1, integer=True)

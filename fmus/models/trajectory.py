@@ -10,7 +10,6 @@ import dataclasses
 import math
 from typing import NamedTuple
 
-from .errors import ParameterError
 from .params import Params, param
 
 __all__ = ["TrajectoryParams", "Trajectory", "Reference", "REFERENCES", "SINE", "MULTISINE", "POINT_TO_POINT"]
@@ -27,10 +26,6 @@ class TrajectoryParams(Params):
     phase: float = param(0.0, "rad", "sine phase")
     n_tones: int = param(3, "1", "multisine: number of tones at k * frequency", ge=1, le=100, integer=True)
     move_fraction: float = param(0.4, "1", "point-to-point: share of each half period spent moving", gt=0.0, le=1.0)
-
-    def _check_relations(self) -> None:
-        if self.shape == POINT_TO_POINT and self.move_fraction <= 0.0:
-            raise ParameterError("TrajectoryParams.move_fraction must be positive for point-to-point moves")
 
 
 class Reference(NamedTuple):
