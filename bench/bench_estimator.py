@@ -39,7 +39,7 @@ def main(argv=None) -> None:
         est = DekfRnnEstimator(params)
         t0 = time.perf_counter()
         for k in range(n):
-            x = (q[k], q_dot[k], u[k], 0.0)
+            x = est.Inputs(q[k], q_dot[k], u[k], 0.0)  # the friction regressors stay 0
             est.output(k * 1e-3, x)
             est.update(k * 1e-3, x, 1e-3)
         full.append((time.perf_counter() - t0) / n * 1e6)

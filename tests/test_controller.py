@@ -7,6 +7,7 @@ import pytest
 from fmus.models import BallScrewPlant, PlantParams
 from fmus.models.controller import ABFO, ABFORO, BacksteppingController, ControllerParams
 from fmus.models.errors import InputError
+from fmus.models.estimator import DekfRnnEstimator, EstimatorParams
 from fmus.models.trajectory import Trajectory, TrajectoryParams
 
 ControllerInputs = BacksteppingController.Inputs
@@ -41,12 +42,18 @@ class FlippedController(BacksteppingController):
         return r
 
 
-def lyapunov_run(flip=None, dt=1e-4, T=4.0):
-    """Matched plant and controller, ideal sensing, constant T_d (so E is constant).
+def lyapunov_run(flip=None, dt=1e-4, T=4.0, network=False, trace=None):
+    """Matched plant and controller, ideal sensing, constant T_d.
 
     Returns V_4 (paper eq. 32) at every sample, with the true alphas
     alpha_0 = sigma_0, alpha_3 = sigma_0 sigma_1, alpha_4 = sigma_1 + sigma_2 and
-    E = T_d - T_d_hat = T_d (T_d_hat = 0).
+    E = T_d - T_d_hat. Without the network T_d_hat = 0, so E = T_d is constant. With
+    ``network`` the combined law runs: the estimator (DOB, projection of the friction
+    regressors, DEKF-trained network) closes the loop through T_d_hat, so E(t) moves
+    with the network; then V_4 minus the network's own work on the E-term,
+    W(t) = sum of [(E_hat - E_new)^2 - (E_hat - E_old)^2] / (2 rho) over the samples
+    (the only term of dV_4/dt the controller's laws do not cancel, exactly as
+    discretized), is returned. ``trace`` (a dict), if given, receives T_d_hat and W.
     """
     E = 0.02
     pp = PlantParams.from_flat(counts_per_rev=0, dac_bits=0, load_torque=E, max_substep=dt)
@@ -58,21 +65,33 @@ def lyapunov_run(flip=None, dt=1e-4, T=4.0):
     ctrl = FlippedController(cp)
     ctrl.flip = flip
     plant = BallScrewPlant(pp, step=dt)
+    est = DekfRnnEstimator(EstimatorParams.from_flat(learning_delay=0.5), step=dt) if network else None
     # q_d = 0.2 (1 - cos(pi t / 2)): starts at rest where the plant is, reverses at 2 s and 4 s
     traj = Trajectory(TrajectoryParams(amplitude=0.2, frequency=0.25, offset=0.2, phase=-math.pi / 2))
     V = np.empty(int(round(T / dt)))
+    W, E_prev = 0.0, None
     for k in range(len(V)):
         r = traj.reference(k * dt)
-        x = ControllerInputs(r.q_d, r.q_d_dot, r.q_d_ddot, plant.q, plant.q_dot, 0.0)
+        T_d_hat = est.T_d_hat(plant.q, plant.q_dot) if network else 0.0
+        E_k = E - T_d_hat
+        if E_prev is not None:  # the network's work on the E-term of V_4 over the last sample
+            W += ((ctrl.E_hat - E_k) ** 2 - (ctrl.E_hat - E_prev) ** 2) / (2 * cp.rho)
+        E_prev = E_k
+        x = ControllerInputs(r.q_d, r.q_d_dot, r.q_d_ddot, plant.q, plant.q_dot, T_d_hat)
         out = ctrl.law(x)
         if flip is None:
             assert out.u == out.u_unsat  # no saturation: the pure laws
         zt0, zt1 = plant.z - ctrl.z0_hat, plant.z - ctrl.z1_hat
-        V[k] = (0.5 * out.y_1**2 + 0.5 * out.y_2**2 + (ctrl.E_hat - E) ** 2 / (2 * cp.rho)
+        V[k] = (0.5 * out.y_1**2 + 0.5 * out.y_2**2 + (ctrl.E_hat - E_k) ** 2 / (2 * cp.rho)
                 + 0.5 * a0 * zt0**2 + 0.5 * a3 * zt1**2
                 + (a0 - ctrl.alpha0_hat) ** 2 / (2 * cp.gamma_0)
                 + (a3 - ctrl.alpha3_hat) ** 2 / (2 * cp.gamma_3)
-                + (a4 - ctrl.alpha4_hat) ** 2 / (2 * cp.gamma_4))
+                + (a4 - ctrl.alpha4_hat) ** 2 / (2 * cp.gamma_4)) - W
+        if network:
+            est.update(est.t, [plant.q, plant.q_dot, out.u, out.T_f_hat, *out.T_f_terms], dt)
+            if trace is not None:
+                trace.setdefault("T_d_hat", []).append(T_d_hat)
+                trace.setdefault("W", []).append(W)
         ctrl.update(ctrl.t, x, dt)
         advance(plant, out.u, dt)
     return V
@@ -96,6 +115,30 @@ def test_lyapunov_test_catches_each_flipped_sign(flip):
     # with any one sign of eqs. 34-39 flipped, V_4 climbs by > 1e-2 of V_4(0)
     # (measured: 0.022 for eta_0, the weakest, up to 205 for alpha3_hat)
     V = lyapunov_run(flip)
+    assert largest_rise(V) > 1e-2 * V[0]
+
+
+def test_lyapunov_function_with_the_network_in_the_loop():
+    # the combined law: the network's T_d_hat (trained on the DOB target with the friction
+    # regressors projected out) enters u and moves E = T_d - T_d_hat. The controller's
+    # laws still cancel every cross term, so V_4 minus the network's work on the E-term
+    # must not rise by more than the same 1e-5 of V_4(0) as without the network
+    # (measured 2.3e-7, as without it), while the network does learn (T_d_hat moves)
+    trace = {}
+    V = lyapunov_run(network=True, trace=trace)
+    assert largest_rise(V) <= 1e-5 * V[0]
+    assert V[-1] < 0.8 * V[0]  # measured 0.58
+    assert abs(trace["T_d_hat"][-1] - 0.02) < 0.005  # N.m: the network holds the load (measured 0.0187)
+    # its work on V_4 is far larger than any rise left: the correction is not idle
+    assert abs(trace["W"][-1]) > 100 * largest_rise(V)  # measured 5.9e-5 against 2.7e-10
+
+
+@pytest.mark.parametrize("flip", RATES)
+def test_lyapunov_test_with_the_network_still_catches_each_flipped_sign(flip):
+    # the network in the loop does not mask a wrong sign: with any one sign flipped,
+    # V_4 - W climbs by > 1e-2 of V_4(0) (measured: 0.043 for alpha0_hat, the weakest
+    # here, 0.10 for eta_0, up to 205 for alpha3_hat)
+    V = lyapunov_run(flip, network=True)
     assert largest_rise(V) > 1e-2 * V[0]
 
 

@@ -7,7 +7,7 @@ from fmus.models import MODELS, ModelInstance
 CONFIGS = {
     "Trajectory": [{}],
     "BallScrewPlant": [{}],
-    "BacksteppingController": [{"mode": m} for m in range(4)],
+    "BacksteppingController": [{"mode": m} for m in range(4)] + [{"mode": 3, "oracle_form": 1}],
     "DekfRnnEstimator": [{"learning_delay": 0.0, "dead_zone": 0.0}],
 }
 

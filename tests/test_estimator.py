@@ -29,7 +29,7 @@ def ripple_run(align: int, n: int = 40000, seed: int = 0):
         u = 20 * (q_d - m.q) + 3 * (q_d_dot - m.q_dot) + 0.09 * math.tanh(m.q_dot / 0.01)
         err.append(est.T_d_hat(m.q, m.q_dot) - plant.T_d)
         ripple.append(plant.T_d)
-        est.update(t, [m.q, m.q_dot, u, plant.T_f], DT)
+        est.update(t, est.Inputs(m.q, m.q_dot, u, plant.T_f), DT)
         plant.update(t, [u], DT)
     err = np.array(err)
     scale = np.sqrt(np.mean(np.square(ripple)))
@@ -61,7 +61,7 @@ def _drive(est, n, seed=3):
     rng = np.random.default_rng(seed)
     for k in range(n):
         q, q_dot = 0.05 * math.sin(k * 3e-3), 0.05 * 3 * math.cos(k * 3e-3) + rng.normal(0, 1e-3)
-        est.update(est.t, [q, q_dot, 0.1 * math.sin(k * 7e-3) + rng.normal(0, 0.02), 0.0], DT)
+        est.update(est.t, est.Inputs(q, q_dot, 0.1 * math.sin(k * 7e-3) + rng.normal(0, 0.02), 0.0), DT)
     return est
 
 
@@ -101,16 +101,16 @@ def test_deterministic_given_the_seed():
 def test_output_changes_no_state():
     est = _drive(DekfRnnEstimator(params(learning_delay=0.0)), 100)
     before = est.state()
-    est.output(est.t, [0.3, -0.2, 0.1, 0.0])
+    est.output(est.t, est.Inputs(0.3, -0.2, 0.1, 0.0))
     assert est.state() == before
 
 
 def test_bad_inputs_and_parameters():
     est = DekfRnnEstimator()
     with pytest.raises(InputError, match="q_dot = nan"):
-        est.output(0.0, [0.0, math.nan, 0.0, 0.0])
+        est.output(0.0, est.Inputs(0.0, math.nan, 0.0, 0.0))
     with pytest.raises(InputError, match="u = inf"):
-        est.update(0.0, [0.0, 0.0, math.inf, 0.0], DT)
+        est.update(0.0, est.Inputs(0.0, 0.0, math.inf, 0.0), DT)
     with pytest.raises(ParameterError, match="order"):
         params(dob_order=2)
     with pytest.raises(ParameterError, match="dead_zone"):

@@ -224,3 +224,34 @@ def test_the_plant_keeps_the_masters_clock():
         T_d.append(plant.output(plant.t, [0.0]).T_d)
     steps = np.flatnonzero(np.diff(T_d))
     assert len(steps) == 1 and 1.0 + (steps[0] + 2) * DT == pytest.approx(1.5, abs=1e-12)
+
+
+def test_T_d_ahead_is_the_mean_disturbance_of_the_coming_step():
+    # the oracle's feed-forward: with the torque of the last step held, T_d_ahead is the
+    # mean of T_d over the coming step exactly (against Radau on the same torque), and it
+    # changes no state; with no disturbance it is 0 and costs nothing
+    pp = PlantParams.from_flat(ripple_amplitude=0.02, ripple_wavenumber=40.0, load_torque=0.05, load_time=0.1005,
+                               counts_per_rev=0, dac_bits=0)
+    plant = BallScrewPlant(pp, step=DT)
+    d = pp.disturbance
+    for k in range(100):
+        advance(plant, 0.3 * math.sin(k * 0.05))
+    u = plant.u_applied
+    before = plant.state()
+    ahead = plant.output(plant.t, [u]).T_d_ahead
+    assert plant.state() == before
+    f = pp.true_friction()
+
+    def rhs(t, y):
+        q, v, z, _ = y
+        g = f.T_c + (f.T_s - f.T_c) * math.exp(-((v / f.q_dot_s) ** 2))
+        z_dot = v - f.sigma_0 * abs(v) / g * z
+        T_d = d.torque(t, q)
+        return [v, (u - f.sigma_0 * z - f.sigma_1 * z_dot - f.sigma_2 * v - T_d) / pp.J, z_dot, T_d]
+
+    t0 = plant.t
+    sol = solve_ivp(rhs, (t0, t0 + DT), [plant.q, plant.q_dot, plant.z, 0.0], method="Radau", rtol=1e-10,
+                    atol=1e-14)  # the load steps in the middle of this step
+    assert ahead == pytest.approx(sol.y[3, -1] / DT, abs=2e-6)  # N.m; the load step falls inside the step
+    assert 0.02 < ahead < 0.045  # about half the step's 0.05 N m, plus the ripple
+    assert BallScrewPlant(PlantParams(), step=DT).output(0.0, [0.0]).T_d_ahead == 0.0

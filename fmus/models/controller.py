@@ -17,12 +17,23 @@ Lyapunov derivation, which tests/test_controller.py checks numerically):
 
 Modes: AB (0) keeps only the adaptive viscous term alpha4_hat q'; ABFO (1) adds the
 dual observer and its laws; ABFORO (2) adds T_d_hat (from the RNN) and E_hat. ORACLE
-(3) is the same law with every estimate replaced by the truth: the plant's bristle state
-(input z_ff) in place of both z_hat, the true alphas (set the nominal model to the
-plant's true parameters) and the true disturbance (input T_d_ff) in place of
-T_d_hat + E_hat, without adaptation. It keeps the law's alpha4 q' term on the measured
-velocity, so it injects the same velocity-estimate noise as the other modes: what is
-left is the floor that perfect estimates reach with the same sensing.
+(3) is the combined ABFORO law told everything its estimators estimate: the nominal
+model is the plant's true friction (the caller sets it: h exact, the alphas start at
+the truth) and the plant's true disturbance, averaged over the coming step (input
+T_d_ff), is fed forward; the observers, the adaptive laws, E_hat and the network keep
+running, on the same sensing, and the network then learns only what perfect knowledge
+of friction and disturbance still leaves. ``oracle_form = 1`` is the former oracle,
+kept for comparison: the plant's bristle state (input z_ff) in place of both z_hat,
+no injection, no adaptation, T_d_ff in place of T_d_hat + E_hat; it is no floor (it
+lacks the injection's feedback, and its true z does not share the encoder's error as
+the observers' z_hat does: 4-9 % above ABFO in S1 on R1 and on R3, up to 17 % above
+ABFORO; see the README).
+
+The three terms of T_f_hat, alpha0_hat z0_hat, -alpha3_hat h z1_hat and alpha4_hat q'
+(outputs T_f_z0_hat, T_f_z1_hat, T_f_v_hat), are the regressors of the adaptive laws
+(and the directions in which the observers' injection acts); the estimator takes them
+out of the network's training target, so that the network learns only what no
+combination of them explains (:mod:`.estimator`).
 
 Discretization for a fixed control step T (inputs sampled at t_n, held over the step):
 the observers are advanced exactly over the coming step first (they are linear in z_hat
@@ -50,11 +61,16 @@ from .params import Params, group, param
 __all__ = ["ControllerParams", "BacksteppingController", "LawTerms", "AB", "ABFO", "ABFORO", "ORACLE"]
 
 AB, ABFO, ABFORO, ORACLE = 0, 1, 2, 3
+COMBINED, STATE_FEED_FORWARD = 0, 1  # oracle forms
 
 
 @dataclasses.dataclass(frozen=True)
 class ControllerParams(Params):
-    mode: int = param(ABFO, "1", "0 AB, 1 ABFO, 2 ABFORO, 3 oracle (true friction fed forward)", ge=0, le=3, integer=True)
+    mode: int = param(ABFO, "1", "0 AB, 1 ABFO, 2 ABFORO, 3 oracle (ABFORO told the true friction model and T_d)",
+                      ge=0, le=3, integer=True)
+    oracle_form: int = param(COMBINED, "1", "oracle: 0 = the ABFORO law with the true model and T_d_ff; "
+                             "1 = z_ff in place of the observers, no injection, no adaptation (former oracle)",
+                             ge=0, le=1, integer=True)
     # nominal model (what the controller is told; defaults: paper Table 1, sigma_2 ours)
     J: float = inertia("nominal inertia")
     nominal: LuGreParams = group(LuGreParams, describe="nominal {} (in h and the initial estimates)")
@@ -125,6 +141,7 @@ class LawTerms(NamedTuple):
     T_f_hat: float      # N.m, the friction compensation the controller applies
     z0_next: float      # rad, z0_hat at the end of the coming step (used in u)
     z1_next: float      # rad, z1_hat at the end of the coming step (used in u)
+    T_f_terms: tuple[float, float, float]  # N.m, alpha0_hat z0_hat, -alpha3_hat h z1_hat, alpha4_hat q' (sum T_f_hat)
 
 
 _ESTIMATES = ("z0_hat", "z1_hat", "alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat")
@@ -146,21 +163,27 @@ class BacksteppingController(Model):
         Input("q", "rad", "measured position"),
         Input("q_dot", "rad/s", "measured (estimated) velocity"),
         Input("T_d_hat", "N.m", "lumped-uncertainty estimate from the RNN (ABFORO)"),
-        Input("z_ff", "rad", "oracle only: the plant's true bristle state"),
-        Input("T_d_ff", "N.m", "oracle only: the plant's true disturbance torque"),
+        Input("z_ff", "rad", "oracle_form 1 only: the plant's true bristle state"),
+        Input("T_d_ff", "N.m", "oracle only: the plant's true disturbance torque (over the coming step)"),
     )
     outputs = (
         Output("u", "N.m", "torque command (saturated at u_max)", tuple(v.name for v in inputs)),
         Output("y_1", "rad", "position error q - q_d", ("q", "q_d")),
         Output("y_2", "rad/s", "back-stepping error q_dot - a_1", ("q_d", "q_d_dot", "q", "q_dot")),
         # T_f_hat uses the observers advanced over the coming step, which take y_2
-        Output("T_f_hat", "N.m", "friction compensation applied", ("q_d", "q_d_dot", "q", "q_dot", "z_ff")),
+        Output("T_f_hat", "N.m", "model-based compensation applied: the friction estimate (oracle: + T_d_ff)",
+               ("q_d", "q_d_dot", "q", "q_dot", "z_ff", "T_d_ff")),
         Output("z0_hat", "rad", "observer state z0_hat"),
         Output("z1_hat", "rad", "observer state z1_hat"),
         Output("alpha0_hat", "N.m/rad", "estimate of alpha_0 = sigma_0"),
         Output("alpha3_hat", "N.m.s/rad2", "estimate of alpha_3 = sigma_0 sigma_1"),
         Output("alpha4_hat", "N.m.s/rad", "estimate of alpha_4 = sigma_1 + sigma_2"),
         Output("E_hat", "N.m", "reconstructed-error estimate"),
+        Output("T_f_z0_hat", "N.m", "term alpha0_hat z0_hat of T_f_hat (regressor of alpha0_hat)",
+               ("q_d", "q_d_dot", "q", "q_dot", "z_ff")),
+        Output("T_f_z1_hat", "N.m", "term -alpha3_hat h z1_hat of T_f_hat (regressor of alpha3_hat)",
+               ("q_d", "q_d_dot", "q", "q_dot", "z_ff")),
+        Output("T_f_v_hat", "N.m", "term alpha4_hat q_dot of T_f_hat (regressor of alpha4_hat)", ("q_dot",)),
     )
 
     def _reset(self) -> None:
@@ -198,17 +221,20 @@ class BacksteppingController(Model):
         if key != self._memo_key:
             self._memo = self._law_without_lumped_terms(*key)
             self._memo_key = key
-        y_1, y_2, h, T_f_hat, z0n, z1n, partial = self._memo
-        mode = self.params.mode
-        if mode == ORACLE:
-            u_unsat = partial + x[7]            # + T_d_ff
-        elif mode == ABFORO:
+        y_1, y_2, h, T_f_hat, z0n, z1n, partial, terms = self._memo
+        p = self.params
+        if p.mode == ORACLE:
+            T_f_hat += x[7]                     # + T_d_ff: known, so modelled
+            if p.oracle_form == STATE_FEED_FORWARD:
+                u_unsat = partial + x[7]
+            else:
+                u_unsat = partial + x[7] + (x[5] + self.E_hat)  # + T_d_ff + T_d_hat + E_hat
+        elif p.mode == ABFORO:
             u_unsat = partial + (x[5] + self.E_hat)  # + T_d_hat + E_hat
         else:
             u_unsat = partial + 0.0
-        u_max = self.params.u_max
-        u = min(max(u_unsat, -u_max), u_max)
-        return LawTerms(u, u_unsat, y_1, y_2, h, T_f_hat, z0n, z1n)
+        u = min(max(u_unsat, -p.u_max), p.u_max)
+        return LawTerms(u, u_unsat, y_1, y_2, h, T_f_hat, z0n, z1n, terms)
 
     def _law_without_lumped_terms(self, q_d, q_d_dot, q_d_ddot, q, q_dot, z_ff):
         p = self.params
@@ -219,14 +245,15 @@ class BacksteppingController(Model):
         h = self.h(q_dot)
         u_bs = p.J * (-y_1 - p.k_2 * y_2 + a_1_dot)
         z0n, z1n = self.z0_hat, self.z1_hat
-        if p.mode == ORACLE:
-            T_f_hat = p.alpha0_nominal * z_ff - p.alpha3_nominal * h * z_ff + p.alpha4_nominal * q_dot
+        if p.mode == ORACLE and p.oracle_form == STATE_FEED_FORWARD:
+            terms = (p.alpha0_nominal * z_ff, -p.alpha3_nominal * h * z_ff, p.alpha4_nominal * q_dot)
+        elif p.mode == AB:
+            terms = (0.0, 0.0, self.alpha4_hat * q_dot)
         else:
-            T_f_hat = self.alpha4_hat * q_dot
-            if p.mode != AB:
-                z0n, z1n = self._observers(q_dot, y_2, h, self.dt)
-                T_f_hat += self.alpha0_hat * z0n - self.alpha3_hat * h * z1n
-        return y_1, y_2, h, T_f_hat, z0n, z1n, u_bs + T_f_hat
+            z0n, z1n = self._observers(q_dot, y_2, h, self.dt)
+            terms = (self.alpha0_hat * z0n, -self.alpha3_hat * h * z1n, self.alpha4_hat * q_dot)
+        T_f_hat = terms[0] + terms[1] + terms[2]
+        return y_1, y_2, h, T_f_hat, z0n, z1n, u_bs + T_f_hat, terms
 
     def _observers(self, q_dot: float, y_2: float, h: float, dt: float) -> tuple[float, float]:
         """Both observers advanced exactly over dt with q', y_2 and h held (eqs. 13, 14, 37, 38)."""
@@ -257,13 +284,13 @@ class BacksteppingController(Model):
     def _output(self, t, x):
         law = self.law(x)
         return self.Outputs(law.u, law.y_1, law.y_2, law.T_f_hat, self.z0_hat, self.z1_hat,
-                            self.alpha0_hat, self.alpha3_hat, self.alpha4_hat, self.E_hat)
+                            self.alpha0_hat, self.alpha3_hat, self.alpha4_hat, self.E_hat, *law.T_f_terms)
 
     def _update(self, t, x, dt) -> None:
         """Advance the estimators over dt with the inputs held (zero-order hold)."""
         p = self.params
         mode = p.mode
-        if mode == ORACLE:
+        if mode == ORACLE and p.oracle_form == STATE_FEED_FORWARD:
             return
         law = self.law(x)
         self._memo_key = None  # the state changes below
@@ -285,7 +312,7 @@ class BacksteppingController(Model):
             self.alpha0_hat = _clip(self.alpha0_hat + dt * (r["alpha0_hat"] - lk * (self.alpha0_hat - a0)), b["alpha0_hat"])
             self.alpha3_hat = _clip(self.alpha3_hat + dt * (r["alpha3_hat"] - lk * (self.alpha3_hat - a3)), b["alpha3_hat"])
         self.alpha4_hat = _clip(self.alpha4_hat + dt * (r["alpha4_hat"] - lk * (self.alpha4_hat - a4)), b["alpha4_hat"])
-        if mode == ABFORO:
+        if mode in (ABFORO, ORACLE):
             self.E_hat = _clip(self.E_hat + dt * r["E_hat"], b["E_hat"])
 
 

@@ -21,6 +21,9 @@ split into n sub-steps of length h <= max_substep. Each sub-step is second order
 The stiff part (the bristle rate, ~1000 1/s at 1 rad/s) is handled exactly in step 2,
 so the scheme is stable at any sub-step; the default 0.1 ms keeps the position error
 against a tight-tolerance Radau solution below 1e-7 rad (tests/test_plant.py).
+
+Output T_d_ahead (for the oracle) is T_d averaged over the coming step with the last
+torque held: the same integration run ahead from the current state, result not kept.
 """
 from __future__ import annotations
 
@@ -148,6 +151,8 @@ class BallScrewPlant(Model):
         Output("T_f", "N.m", "true friction torque"),
         Output("T_d", "N.m", "true disturbance torque (ripple + load)"),
         Output("u_applied", "N.m", "torque delivered by the actuator during the last step"),
+        Output("T_d_ahead", "N.m", "true disturbance averaged over the coming step with the last torque held "
+               "(for the oracle)"),
     )
 
     # -- state ---------------------------------------------------------------------
@@ -164,11 +169,13 @@ class BallScrewPlant(Model):
                 p.encoder.counter_bits, self.encoder.register(p.q0), self.encoder.count(p.q0))
         self.observer = VelocityObserver(p.velocity, self.nominal_step, J=p.J, q0=self._sample_position(), v0=p.q_dot0)
         self.measured = self._measure()
+        self._last_dt = self.nominal_step
+        self._ahead = None
 
     def _get_state(self) -> dict:
         return {"q": self.q, "q_dot": self.q_dot, "z": self.z, "u_applied": self.u_applied,
                 "unwrapper": self.unwrapper.state(), "observer": self.observer.state(),
-                "measured": list(self.measured)}
+                "measured": list(self.measured), "last_dt": self._last_dt}
 
     def _set_state(self, state: dict) -> None:
         self.q, self.q_dot, self.z = (float(state[k]) for k in ("q", "q_dot", "z"))
@@ -176,6 +183,8 @@ class BallScrewPlant(Model):
         self.unwrapper.load_state(state["unwrapper"])
         self.observer.load_state(state["observer"])
         self.measured = Measurement(*map(float, state["measured"]))
+        self._last_dt = float(state["last_dt"])
+        self._ahead = None
 
     # -- signals -------------------------------------------------------------------
     def friction_at(self, t: float) -> LuGre:
@@ -196,7 +205,8 @@ class BallScrewPlant(Model):
 
     def _output(self, t, u):
         m = self.measured
-        return self.Outputs(m.q, m.q_dot, self.q, self.q_dot, self.z, self.T_f, self.T_d, self.u_applied)
+        return self.Outputs(m.q, m.q_dot, self.q, self.q_dot, self.z, self.T_f, self.T_d, self.u_applied,
+                            self.T_d_ahead())
 
     # -- stepping ------------------------------------------------------------------
     def _update(self, t, u, dt):
@@ -204,10 +214,27 @@ class BallScrewPlant(Model):
         self.u_applied = u_a
         if self.params.encoder.counts_per_rev:  # with an ideal encoder q_dot is the true one
             self.observer.predict(u_a, dt)
-        self._integrate(t, u_a, dt, self.friction_at(t + 0.5 * dt))
+        self.q, self.q_dot, self.z, _ = self._integrate(t, u_a, dt, self.friction_at(t + 0.5 * dt))
         self.measured = self._measure()
+        self._last_dt = dt
+        self._ahead = None
 
-    def _integrate(self, t: float, u_a: float, dt: float, f: LuGre) -> None:
+    def T_d_ahead(self) -> float:
+        """T_d (N.m) averaged over the coming step (as long as the last one) with the torque
+        of the last step held: the disturbance the coming step will meet, which only a
+        simulation knows (the oracle's feed-forward). Integrated once per step, when first
+        asked, and only when there is a disturbance."""
+        if self._ahead is None:
+            self._ahead = 0.0
+            if self.params.disturbance.active:
+                dt = self._last_dt
+                *_, impulse = self._integrate(self.t, self.u_applied, dt, self.friction_at(self.t + 0.5 * dt))
+                self._ahead = impulse / dt
+        return self._ahead
+
+    def _integrate(self, t: float, u_a: float, dt: float, f: LuGre) -> tuple[float, float, float, float]:
+        """The state (q, q_dot, z) after dt from the current one with u_a held, and the
+        disturbance impulse over the step (N.m.s, the integral of T_d); changes no state."""
         p = self.params
         n = max(1, math.ceil(dt / p.max_substep - 1e-9))
         h = dt / n
@@ -216,6 +243,7 @@ class BallScrewPlant(Model):
         disturbance = p.disturbance if p.disturbance.active else None
         q, v, z = self.q, self.q_dot, self.z
         T_d = 0.0
+        impulse = 0.0
         for i in range(n):
             t_i = t + i * h
             # 1. predictor half step for the velocity
@@ -229,10 +257,11 @@ class BallScrewPlant(Model):
                 T_d = disturbance.torque(t_i + 0.5 * h, q + 0.5 * h * v_mid)
             rhs = v + (h * (u_a - T_d - s0 * z_bar - 0.5 * s2 * v) - f.sigma_1 * (z_new - z)) / J
             v_new = rhs / (1.0 + 0.5 * h * s2 / J)
+            impulse += h * T_d  # the midpoint value the momentum balance used
             # 4. position
             q += 0.5 * h * (v + v_new)
             v, z = v_new, z_new
-        self.q, self.q_dot, self.z = q, v, z
+        return q, v, z, impulse
 
     def _sample_position(self) -> float:
         if not self.params.encoder.counts_per_rev:

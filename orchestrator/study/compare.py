@@ -88,7 +88,7 @@ def compare(scenarios: Sequence[str] = tuple(SCENARIOS), reference: str = "R1",
     table = {s: {m: outcomes[s, m]["metrics"] for m in MODES} for s in scenarios}
     results = {
         "reference": reference, "window": list(window_for(stop_time)), "scenarios": table,
-        "checks": evaluate_claims(table), "stop_time": stop_time, "step": STEP, "backend": backend,
+        "checks": evaluate_claims(table, reference), "stop_time": stop_time, "step": STEP, "backend": backend,
         "system": system, "overrides": overrides or {}, "nominal": nominal or {}, "wall_time_s": time.time() - t0,
         "fmu_sha256": next(iter(outcomes.values()))["fmu_sha256"],
     }

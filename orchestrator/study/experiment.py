@@ -36,12 +36,15 @@ CONNECTIONS = [
     "plant.q -> controller.q",
     "plant.q_dot -> controller.q_dot",
     "plant.z -> controller.z_ff",
-    "plant.T_d -> controller.T_d_ff",
+    "plant.T_d_ahead -> controller.T_d_ff",
     "controller.u -> plant.u",
     "plant.q -> estimator.q",
     "plant.q_dot -> estimator.q_dot",
     "controller.u -> estimator.u",
     "controller.T_f_hat -> estimator.T_f_hat",
+    "controller.T_f_z0_hat -> estimator.T_f_z0_hat",
+    "controller.T_f_z1_hat -> estimator.T_f_z1_hat",
+    "controller.T_f_v_hat -> estimator.T_f_v_hat",
     "estimator.T_d_hat -> controller.T_d_hat",
 ]
 
@@ -50,7 +53,7 @@ RECORD = [
     "plant.T_f", "plant.T_d", "plant.u_applied", "controller.u", "controller.y_1", "controller.y_2",
     "controller.T_f_hat", "controller.z0_hat", "controller.z1_hat", "controller.alpha0_hat",
     "controller.alpha3_hat", "controller.alpha4_hat", "controller.E_hat",
-    "estimator.T_d_hat", "estimator.T_d_dob", "estimator.innovation",
+    "estimator.T_d_hat", "estimator.T_d_dob", "estimator.innovation", "estimator.T_d_target",
 ]
 
 #: trajectory parameters of each reference
@@ -83,15 +86,18 @@ SCENARIO_TEXT = {
 MODES: dict[str, int] = {"AB": AB, "ABFO": ABFO, "ABFORO": ABFORO, "oracle": ORACLE}
 DEFAULT_MODE = "ABFORO"  # the system file's default parameter set
 
-#: the paper's claims as sized in DESIGN.md section 6: (scenario, mode, versus, factor)
-CLAIMS = [(s, "ABFO", "AB", 0.5) for s in ("S1", "S2", "S3")] + [
-    ("S1", "ABFORO", "ABFO", 1.05), ("S4", "ABFORO", "ABFO", 0.7)]
-ORACLE_MARGIN = 1.10  # the oracle at or below every mode within 10 % (see the README)
+#: the claims of DESIGN.md section 6 (the raised goal of 2026-12):
+#: (scenario, mode, versus, factor, references it is claimed on; None = every reference)
+CLAIMS = [(s, "ABFO", "AB", 0.5, None) for s in ("S1", "S2", "S3")] + [
+    (s, "ABFORO", "ABFO", 1.01, None) for s in SCENARIOS] + [
+    ("S4", "ABFORO", "ABFO", 0.7, None), ("S3", "ABFORO", "ABFO", 0.9, ("R1",))]
+ORACLE_MARGIN = 1.02  # the oracle at or below every mode within 2 % (see the README)
 
 _NOMINAL = ("T_c", "T_s", "q_dot_s", "sigma_0", "sigma_1", "sigma_2")
-#: only ABFORO uses the network's T_d_hat: the other rows switch the estimator off (their
-#: results do not change; they do not pay for the network)
-_ESTIMATOR_ON = {mode: int(number == ABFORO) for mode, number in MODES.items()}
+#: only ABFORO and the oracle (the ABFORO law told the truth) use the network's T_d_hat:
+#: the other rows switch the estimator off (their results do not change; they do not pay
+#: for the network)
+_ESTIMATOR_ON = {mode: int(number in (ABFORO, ORACLE)) for mode, number in MODES.items()}
 
 
 def oracle_nominal(plant: Mapping[str, float]) -> dict[str, float]:
@@ -186,11 +192,11 @@ def metrics(result: np.ndarray, window: tuple[float, float] | None = None) -> Me
     return Metrics(float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e))), float(np.sqrt(np.mean(u * u))))
 
 
-def evaluate_claims(table: Mapping[str, Mapping[str, Mapping[str, float]]]) -> list[dict]:
-    """The claims checked on a table {scenario: {mode: metrics}}."""
+def evaluate_claims(table: Mapping[str, Mapping[str, Mapping[str, float]]], reference: str = "R1") -> list[dict]:
+    """The claims made for ``reference``, checked on its table {scenario: {mode: metrics}}."""
     out = []
-    for s, mode, versus, factor in CLAIMS:
-        if s in table:
+    for s, mode, versus, factor, references in CLAIMS:
+        if s in table and (references is None or reference in references):
             a, b = table[s][mode]["rms_error"], table[s][versus]["rms_error"]
             out.append({"scenario": s, "claim": f"{mode} <= {factor:g} x {versus}", "ratio": a / b,
                         "passed": bool(a <= factor * b)})
