@@ -210,7 +210,8 @@ def _add_compare(sub) -> None:
 
     p = sub.add_parser("compare", help="the paper's comparison: AB, ABFO, ABFORO, oracle per scenario")
     p.add_argument("--scenario", choices=[*SCENARIOS, "all"], default="all")
-    p.add_argument("--reference", choices=list(REFERENCES), default="R1")
+    p.add_argument("--reference", choices=[*REFERENCES, "all"], default="R1",
+                   help="R1 (default), R2, R3, or all: every reference in one report, DIR/<reference>/ each")
     p.add_argument("--set", action="append", metavar="COMP.VAR=VALUE", help="override for every run (repeatable)")
     p.add_argument("--set-file", action="append", metavar="[COMP=]FILE.ssv",
                    help="the nominal model every row but the oracle is told, e.g. results/identify/controller.ssv")

@@ -61,23 +61,27 @@ def row(ab, abfo, abforo, oracle):
 
 def test_claims_pass_and_fail_where_they_should():
     table = {
-        "S1": row(1.0, 0.4, 0.41, 0.42),   # ABFO 0.4x AB: pass; ABFORO 1.025x ABFO: pass; oracle 1.05x: pass
-        "S2": row(1.0, 0.6, 0.6, 0.5),     # ABFO 0.6x AB: FAIL
-        "S3": row(1.0, 0.5, 0.5, 0.56),    # exactly 0.5x: pass; oracle 1.12x the best: FAIL
-        "S4": row(1.0, 0.3, 0.22, 0.2),    # ABFORO 0.73x ABFO: FAIL
+        "S1": row(1.0, 0.4, 0.404, 0.407),  # ABFO 0.4x AB: pass; ABFORO exactly 1.01x ABFO: pass; oracle 1.0175x: pass
+        "S2": row(1.0, 0.6, 0.61, 0.5),     # ABFO 0.6x AB: FAIL; ABFORO 1.017x ABFO: FAIL
+        "S3": row(1.0, 0.5, 0.44, 0.45),    # exactly 0.5x: pass; ABFORO 0.88x: pass; oracle 1.023x the best: FAIL
+        "S4": row(1.0, 0.3, 0.22, 0.2),     # ABFORO 0.73x ABFO: FAIL against 0.7, pass against 1.01
     }
-    got = {(c["scenario"], c["claim"]): c["passed"] for c in evaluate_claims(table)}
-    assert got[("S1", "ABFO <= 0.5 x AB")] and got[("S1", "ABFORO <= 1.05 x ABFO")]
-    assert not got[("S2", "ABFO <= 0.5 x AB")]
-    assert got[("S3", "ABFO <= 0.5 x AB")]
-    assert not got[("S4", "ABFORO <= 0.7 x ABFO")]
+    got = {(c["scenario"], c["claim"]): c["passed"] for c in evaluate_claims(table, "R1")}
+    assert got[("S1", "ABFO <= 0.5 x AB")] and got[("S1", "ABFORO <= 1.01 x ABFO")]
+    assert not got[("S2", "ABFO <= 0.5 x AB")] and not got[("S2", "ABFORO <= 1.01 x ABFO")]
+    assert got[("S3", "ABFO <= 0.5 x AB")] and got[("S3", "ABFORO <= 0.9 x ABFO")]
+    assert not got[("S4", "ABFORO <= 0.7 x ABFO")] and got[("S4", "ABFORO <= 1.01 x ABFO")]
     oracle = {s: p for (s, claim), p in got.items() if claim.startswith("oracle")}
     assert oracle == {"S1": True, "S2": True, "S3": False, "S4": True}
     ratios = {(c["scenario"], c["claim"]): c["ratio"] for c in evaluate_claims(table)}
     assert ratios[("S4", "ABFORO <= 0.7 x ABFO")] == pytest.approx(0.22 / 0.3, rel=1e-12)
-    assert len(got) == len(CLAIMS) + 4
+    assert ratios[("S3", "oracle lowest (within 2 %)")] == pytest.approx(0.45 / 0.44, rel=1e-12)
+    assert len(got) == len(CLAIMS) + 4 == 13
+    # S3's 0.9 is claimed on R1 only; every other claim is made on R2 and R3 too
+    other = {(c["scenario"], c["claim"]) for c in evaluate_claims(table, "R2")}
+    assert other == set(got) - {("S3", "ABFORO <= 0.9 x ABFO")}
 
 
 def test_claims_only_for_the_scenarios_in_the_table():
     got = evaluate_claims({"S4": row(1.0, 0.3, 0.1, 0.1)})
-    assert {c["scenario"] for c in got} == {"S4"} and len(got) == 2
+    assert {c["scenario"] for c in got} == {"S4"} and len(got) == 3  # <= 1.01, <= 0.7, the oracle

@@ -304,9 +304,9 @@ def test_compare_ctrl_c_in_one_process(system, tmp_path):
                           "--scenario", "S1", "--out", str(out)], env=env, cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not any(tmpdir.iterdir()):  # the first run is extracting its FMUs
-        time.sleep(0.02)
-    assert any(tmpdir.iterdir()), "the compare run never started"
+    while time.monotonic() < deadline and not any(tmpdir.iterdir()) and p.poll() is None:
+        time.sleep(0.02)  # the first run is extracting its FMUs
+    assert any(tmpdir.iterdir()), f"the compare run never started: {p.poll()=} {p.stderr.read() if p.poll() is not None else ''}"
     time.sleep(1.0)  # and stepping (loading takes ~0.3 s)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
@@ -362,6 +362,31 @@ def test_compare_writes_results_and_report(system, tmp_path):
     pngs = sorted(p.name for p in tmp_path.glob("*.png"))
     assert len(pngs) == 6 and all(f"]({p})" in report for p in pngs)
     assert "S4" in r.stdout and "report:" in r.stdout
+
+
+def test_compare_on_every_reference_writes_one_report(system, tmp_path):
+    # --reference all: the 12 runs in one pool; DIR/<ref>/ in the one-reference shape, the
+    # claims each reference makes (S3 <= 0.9 only on R1), one report with every table
+    r = cosim("compare", "--scenario", "S3", "--reference", "all", "--system", system, "--out", tmp_path,
+              "--stop-time", "2")
+    assert r.returncode == 0, r.stderr
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert list(results["references"]) == ["R1", "R2", "R3"] and results["window"] == [1.0, 2.0]
+    summary = (tmp_path / "report.md").read_text()
+    for ref, res in results["references"].items():
+        alone = json.loads((tmp_path / ref / "results.json").read_text())
+        assert alone["reference"] == ref and alone["scenarios"] == res["scenarios"] == alone["scenarios"]
+        assert set(res["scenarios"]["S3"]) == {"AB", "ABFO", "ABFORO", "oracle"}
+        claims = {c["claim"] for c in res["checks"]}
+        assert ("ABFORO <= 0.9 x ABFO" in claims) == (ref == "R1") and "ABFORO <= 1.01 x ABFO" in claims
+        assert f"]({ref}/report.md)" in summary and f"reference {ref}," in summary and f"reference {ref}," in r.stdout
+        assert len(list((tmp_path / ref).glob("S3_*.png"))) == 6
+    # the three references ran different trajectories
+    assert len({res["scenarios"]["S3"]["AB"]["rms_error"] for res in results["references"].values()}) == 3
+    failed = [c for res in results["references"].values() for c in res["checks"] if not c["passed"]]
+    assert ("Every claim holds." in summary) == (not failed)
+    bad = cosim("compare", "--reference", "R4", "--system", system, "--out", tmp_path / "x")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "R4" in bad.stderr
 
 
 def test_the_python_api_names_every_command(system, tmp_path):

@@ -21,7 +21,7 @@ from orchestrator.cosim.outputs import OutputLock, check_writable
 
 from .experiment import MODES, RECORD, REFERENCES, SCENARIOS, STEP, STOP_TIME, evaluate_claims, metrics, \
     run_values, window_for
-from .report import write_report
+from .report import write_report, write_summary
 
 PLOT_EVERY = 10  # keep every 10th sample (10 ms) for the figures
 
@@ -57,20 +57,23 @@ def run_one(system: str, scenario: str, reference: str, mode: str, overrides: di
             "series": {n: reduced[n].tolist() for n in reduced.dtype.names}}
 
 
-def compare(scenarios: Sequence[str] = tuple(SCENARIOS), reference: str = "R1",
+def compare(scenarios: Sequence[str] = tuple(SCENARIOS), reference: str | Sequence[str] = "R1",
             overrides: dict | None = None, out: str | Path = "results/compare",
             system: str | Path = "systems/ballscrew.ssp", backend: str = "fmu",
             stop_time: float = STOP_TIME, jobs: int | None = None, show_progress: bool = True,
             nominal: dict | None = None) -> dict:
     """Run the comparison and write DIR/results.json and the report; returns the results.
 
+    ``reference``: one of R1-R3 (DIR/results.json in DESIGN.md's shape), or ``"all"``, a
+    comma-separated text or a sequence of them: every reference's runs share one pool of
+    processes, each reference gets DIR/<reference>/ (results.json, report.md, figures) and
+    DIR/results.json holds them all under ``"references"``, with DIR/report.md the tables.
     ``nominal``: "controller.var" -> value, the nominal model every row but the oracle is
     told (``cosim compare --set-file DIR/controller.ssv`` from ``cosim identify``)."""
     for s in scenarios:
         if s not in SCENARIOS:
             raise UsageError(f"unknown scenario {s!r}; use one of {', '.join(SCENARIOS)} or all")
-    if reference not in REFERENCES:
-        raise UsageError(f"unknown reference {reference!r}; use one of {', '.join(REFERENCES)}")
+    references = references_from(reference)
     system = str(system)
     if not Path(system).exists():
         raise UsageError(f"system file {system} does not exist; run 'cosim build' first")
@@ -79,36 +82,62 @@ def compare(scenarios: Sequence[str] = tuple(SCENARIOS), reference: str = "R1",
         raise UsageError(f"--out {out} is a file; give a folder for the results and the report")
     check_writable(out / "results.json", "--out")
     with OutputLock(out, "--out"):
-        return _compare(scenarios, reference, overrides, out, system, backend, stop_time, jobs, show_progress,
-                        nominal)
+        return _compare(scenarios, references, overrides, out, system, backend, stop_time, jobs, show_progress,
+                        nominal, single=isinstance(reference, str) and reference in REFERENCES)
 
 
-def _compare(scenarios, reference, overrides, out: Path, system: str, backend, stop_time, jobs, show_progress,
-             nominal) -> dict:
+def references_from(reference: str | Sequence[str]) -> list[str]:
+    """"R2", "all", "R1,R3" or a sequence of names -> the references, checked."""
+    if isinstance(reference, str):
+        reference = list(REFERENCES) if reference == "all" else [r.strip() for r in reference.split(",")]
+    unknown = [r for r in reference if r not in REFERENCES]
+    if unknown or not reference:
+        raise UsageError(f"unknown reference {(unknown or [''])[0]!r}; use one of {', '.join(REFERENCES)} or all")
+    return list(dict.fromkeys(reference))
+
+
+def _compare(scenarios, references, overrides, out: Path, system: str, backend, stop_time, jobs, show_progress,
+             nominal, single: bool) -> dict:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"cannot make the folder --out {out}: {exc.strerror or exc}") from None
-    runs = [(s, m, (system, s, reference, m, overrides or {}, backend, stop_time, nominal or {}))
-            for s in scenarios for m in MODES]
+    runs = [((r, s, m), (system, s, r, m, overrides or {}, backend, stop_time, nominal or {}))
+            for r in references for s in scenarios for m in MODES]
     t0 = time.time()
-    outcomes = _run_all(runs, jobs, int(round(stop_time / STEP)), f"compare {reference}", show_progress)
-    table = {s: {m: outcomes[s, m]["metrics"] for m in MODES} for s in scenarios}
-    results = {
-        "reference": reference, "window": list(window_for(stop_time)), "scenarios": table,
-        "checks": evaluate_claims(table, reference), "stop_time": stop_time, "step": STEP, "backend": backend,
-        "system": system, "overrides": overrides or {}, "nominal": nominal or {}, "wall_time_s": time.time() - t0,
-        "fmu_sha256": next(iter(outcomes.values()))["fmu_sha256"],
-    }
-    tmp = out / "results.json.partial"
-    tmp.write_text(json.dumps(results, indent=2))
-    tmp.replace(out / "results.json")  # whole or not at all
-    write_report(out, results, {k: v["series"] for k, v in outcomes.items()})
+    outcomes = _run_all(runs, jobs, int(round(stop_time / STEP)), f"compare {','.join(references)}",
+                        show_progress)
+    common = {"window": list(window_for(stop_time)), "stop_time": stop_time, "step": STEP, "backend": backend,
+              "system": system, "overrides": overrides or {}, "nominal": nominal or {},
+              "wall_time_s": time.time() - t0, "fmu_sha256": next(iter(outcomes.values()))["fmu_sha256"]}
+    per_reference = {}
+    for r in references:
+        table = {s: {m: outcomes[r, s, m]["metrics"] for m in MODES} for s in scenarios}
+        per_reference[r] = {"reference": r, "window": common["window"], "scenarios": table,
+                            "checks": evaluate_claims(table, r), **common}
+    if single:
+        results = per_reference[references[0]]
+        _write_json(out / "results.json", results)
+        write_report(out, results, {(s, m): v["series"] for (_, s, m), v in outcomes.items()})
+        return results
+    for r, results in per_reference.items():
+        (out / r).mkdir(exist_ok=True)
+        _write_json(out / r / "results.json", results)
+        write_report(out / r, results, {(s, m): v["series"] for (rr, s, m), v in outcomes.items() if rr == r})
+    results = {"references": per_reference, **common}
+    _write_json(out / "results.json", results)
+    write_summary(out, results)
     return results
 
 
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(data, indent=2))
+    tmp.replace(path)  # whole or not at all
+
+
 def _run_all(runs, jobs: int | None, steps_per_run: int, label: str, show_progress: bool) -> dict:
-    """run_one for every (scenario, mode, args), each in its own process (LocalExecutor),
+    """run_one for every (key, args), each in its own process (LocalExecutor),
     with a progress bar fed by a shared step counter."""
     global _progress
     from orchestrator.cosim.errors import CosimError
@@ -129,13 +158,13 @@ def _run_all(runs, jobs: int | None, steps_per_run: int, label: str, show_progre
             bar.n = counter.value
             bar.refresh()
 
-    outcomes: dict[tuple[str, str], dict] = {}
+    outcomes: dict[tuple[str, ...], dict] = {}
     try:
-        for k, ok, value in LocalExecutor(jobs).run([(run_one, args) for _, _, args in runs], tick):
+        for k, ok, value in LocalExecutor(jobs).run([(run_one, args) for _, args in runs], tick):
             if not ok:
                 signals.check()  # stopped by a signal, not failed
-                raise CosimError(f"the {runs[k][0]} {runs[k][1]} run failed: {value}")
-            outcomes[runs[k][0], runs[k][1]] = value
+                raise CosimError(f"the {' '.join(runs[k][0])} run failed: {value}")
+            outcomes[runs[k][0]] = value
     finally:
         _progress = None
         if bar is not None:
@@ -144,4 +173,4 @@ def _run_all(runs, jobs: int | None, steps_per_run: int, label: str, show_progre
     return outcomes
 
 
-__all__ = ["compare", "run_one"]
+__all__ = ["compare", "references_from", "run_one"]

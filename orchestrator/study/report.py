@@ -7,11 +7,14 @@ import numpy as np
 
 from .experiment import MODES, SCENARIO_TEXT
 
-__all__ = ["format_table", "write_report"]
+__all__ = ["format_table", "write_report", "write_summary"]
 
 
 def format_table(results: dict) -> str:
-    """The metrics per scenario and mode, the ratios to AB and ABFO, and the claims."""
+    """The metrics per scenario and mode, the ratios to AB and ABFO, and the claims (for
+    every reference when ``results`` holds several)."""
+    if "references" in results:
+        return "\n\n".join(format_table(r) for r in results["references"].values())
     lines = [f"reference {results['reference']}, metrics over t in "
              f"[{results['window'][0]:g}, {results['window'][1]:g}] s (errors in rad, torque in N m)", ""]
     lines.append(f"{'scenario':8s} {'mode':7s} {'rms_error':>11s} {'max_error':>11s} {'rms_u':>8s} {'/AB':>6s} {'/ABFO':>6s}")
@@ -136,4 +139,21 @@ def write_report(out: Path, results: dict, series: dict) -> Path:
             lines += [f"![{caption}]({name})", "", f"*{caption}*", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
+    return path
+
+
+def write_summary(out: Path, results: dict) -> Path:
+    """out/report.md for several references: each one's table and checks, the claims that
+    fail listed first, and a link to the reference's own report with its figures."""
+    failed = [(r, c) for r, res in results["references"].items() for c in res["checks"] if not c["passed"]]
+    lines = ["# The paper's comparison, reproduced on every reference", "",
+             f"System `{results['system']}` ({results['backend']} backend), {results['stop_time']:g} s at "
+             f"{results['step'] * 1e3:g} ms, metrics over t in [{results['window'][0]:g}, "
+             f"{results['window'][1]:g}] s (errors in rad, torque in N m).", ""]
+    lines += ["Claims that do not hold:" if failed else "Every claim holds.", ""]
+    lines += [f"- {r} {c['scenario']}: {c['claim']} (ratio {c['ratio']:.3f})" for r, c in failed]
+    for r, res in results["references"].items():
+        lines += ["", f"## {r}", "", f"Figures: [{r}/report.md]({r}/report.md)", "", "```", format_table(res), "```"]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
     return path
