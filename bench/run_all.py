@@ -146,7 +146,7 @@ def per_step(system: str, steps: int) -> dict:
         plant.update(k * 1e-3, [0.2 * np.sin(k * 1e-3)], 1e-3)
     res["plant update us"] = (time.perf_counter() - t0) / steps * 1e6
     est = DekfRnnEstimator(EstimatorParams.from_flat(learning_delay=0.0))
-    x = [0.01, 0.02, 0.1, 0.0]
+    x = [0.01, 0.02, 0.1, 0.0] + [0.0] * (len(DekfRnnEstimator.inputs) - 4)  # q, q_dot, u, T_f_hat; regressors
     t0 = time.perf_counter()
     for k in range(steps):
         est.output(k * 1e-3, x)

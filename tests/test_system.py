@@ -84,6 +84,18 @@ def test_in_process_system_equals_the_hand_written_loop(system):
     assert np.max(np.abs(u)) > 0.05  # the loop did something (friction compensation at reversals)
 
 
+def test_abfo_without_the_estimator_is_the_same_run(system):
+    # the ABFO set turns the estimator off (a run does not pay for the network); ABFO's law
+    # does not read T_d_hat, so with the estimator running (mode 1 set alone) the run is the
+    # same to the last bit, while the network does output something there (S4: the load)
+    kw = dict(stop_time=3.0, backend="inprocess", record=["plant.q", "controller.u", "estimator.T_d_hat"])
+    off, _ = run_system(system, parameter_sets=["S4", "ABFO"], **kw)
+    on, _ = run_system(system, parameter_sets=["S4"], overrides={"controller.mode": 1}, **kw)
+    np.testing.assert_array_equal(off["plant.q"], on["plant.q"])
+    np.testing.assert_array_equal(off["controller.u"], on["controller.u"])
+    assert np.all(off["estimator.T_d_hat"] == 0.0) and np.max(np.abs(on["estimator.T_d_hat"])) > 1e-4
+
+
 def test_runs_unchanged_in_libcosim(system):
     # libcosim (C++) reads the same .ssp: its first parameter set per component (S1, R1,
     # ABFORO) and its fixed step from the OSP annotation. Its fixed-step algorithm is

@@ -1,0 +1,18 @@
+"""Robustness of the benchmark's claims: the same claims with other initial weights of
+the network (estimator.seed = 1), on four cases of R1-R3 (in process, 40 s)."""
+import pytest
+
+from benchmark_runs import rms
+
+
+@pytest.mark.parametrize("reference, scenario", [("R1", "S1"), ("R1", "S4"), ("R3", "S1"), ("R2", "S2")])
+def test_a_second_seed_of_the_network_keeps_the_claims(reference, scenario):
+    # measured ABFORO / ABFO: R1 S1 1.001, R1 S4 0.514, R3 S1 0.948, R2 S2 0.964; the
+    # oracle at or below both (ABFO runs without the estimator, so its seed changes
+    # nothing: seed 0's run serves)
+    abfo = rms(reference, scenario, "ABFO")
+    abforo, oracle = (rms(reference, scenario, m, seed=1) for m in ("ABFORO", "oracle"))
+    assert abforo <= 1.01 * abfo
+    if scenario == "S4":
+        assert abforo <= 0.7 * abfo
+    assert oracle <= 1.02 * min(abfo, abforo)
