@@ -1,7 +1,8 @@
 # make run     set up the virtual environment and run the main job
 # make test    set up the virtual environment and run the test suite
 # make bench   measure on this machine: table on stdout, bench/results.json
-# make mutate  mutation testing of fmus/models and the master (mutmut), report in results/mutate
+# make mutate  mutation testing of fmus/models, the master and the HIL adapter (mutmut; ~30 min on 2 cores),
+#              report in results/mutate (bench/MUTATION.md: selection, scores, triage)
 # All are idempotent: the environment is rebuilt only when pyproject.toml changes.
 PYTHON ?= python3
 VENV := .venv

@@ -29,6 +29,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -285,7 +286,7 @@ def breaks_import(work: Path, name: str, tests: list[str]) -> bool:
 
 def collect(work: Path, paths: list[str]) -> list[dict]:
     """Every mutant: name, file, status, line, and for the ones not killed the diff."""
-    mutants = []
+    mutants, suspicious = [], []
     cwd = os.getcwd()
     os.chdir(work)  # mutmut's functions read the configuration and the mutants/ tree from the cwd
     try:
@@ -305,15 +306,20 @@ def collect(work: Path, paths: list[str]) -> list[dict]:
                 tests = sorted((t for t in tests_of.get(mangled_name_from_mutant_name(name), [])
                                 if t.split("::")[0] in TESTS_FOR.get(path, [t.split("::")[0]])),
                                key=lambda t: stats["duration_by_test"].get(t, 0.0))
-                if status == "suspicious" and breaks_import(work, name, tests):
-                    status = "killed at import"
                 entry = {"name": name, "file": path, "area": area_of(path), "status": status, "exit_code": code,
                          "line": spans[name][0] if name in spans else None, "tests": len(tests)}
                 if not status.startswith("killed"):
                     entry["diff"] = get_diff_for_mutant(name, path=path)
                 mutants.append(entry)
+                suspicious += [(entry, tests)] if status == "suspicious" else []
     finally:
         os.chdir(cwd)
+    with ThreadPoolExecutor(os.cpu_count() or 2) as pool:  # one pytest collection per test module
+        for (entry, _), broken in zip(suspicious, pool.map(lambda et: breaks_import(work, et[0]["name"], et[1]),
+                                                           suspicious)):
+            if broken:
+                entry["status"] = "killed at import"
+                del entry["diff"]
     return mutants
 
 

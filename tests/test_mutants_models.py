@@ -1249,3 +1249,87 @@ def test_encoder_counter_must_hold_one_revolution_with_its_sign():
     with pytest.raises(ParameterError, match=r"^EncoderParams\.counter_bits = 16 cannot hold one revolution "
                                              r"\(32768 counts\); use at least 17 bits$"):
         EncoderParams(counter_bits=16, counts_per_rev=2**15)
+
+
+def test_unknown_flat_parameters_are_named_with_the_known_ones():
+    from fmus.models.friction import LuGreParams
+
+    with pytest.raises(ParameterError, match=r"^LuGreParams has no parameter T_x, sigma_9; known: T_c, T_s, "
+                                             r"q_dot_s, sigma_0, sigma_1, sigma_2$"):
+        LuGreParams.from_flat(sigma_9=1.0, T_x=2.0)
+
+
+def test_model_input_checks_name_the_inputs():
+    with pytest.raises(InputError, match=r"^BallScrewPlant takes 1 inputs \(u\); got 2$"):
+        BallScrewPlant().output(0.0, [0.0, 0.0])
+    with pytest.raises(InputError, match=r"^DekfRnnEstimator takes 7 inputs \(q, q_dot, u, T_f_hat, T_f_z0_hat, "
+                                         r"T_f_z1_hat, T_f_v_hat\); got 1$"):
+        DekfRnnEstimator().output(0.0, [0.0])
+    with pytest.raises(InputError, match=r"^Trajectory takes 0 inputs \(none\); got 1$"):
+        Trajectory().output(0.0, [0.0])
+    with pytest.raises(InputError, match=r"^BallScrewPlant: input u = inf is not finite; check the component that "
+                                         r"drives it$"):
+        BallScrewPlant().update(0.0, [math.inf], 1e-3)
+
+
+def test_plant_friction_scale_factors_and_drift_by_hand():
+    # true friction: each parameter times its scale, T_c and T_s times 1 + a (1 - exp(-t / tau))
+    # (VariationParams' descriptions; relative 1e-15); the q_dot_s of the record is kept
+    from fmus.models import PlantParams
+
+    p = PlantParams.from_flat(sigma_0_scale=2.0, sigma_1_scale=0.5, q_dot_s=0.1, drift_amplitude=0.5,
+                              drift_time_constant=1.0)
+    f0, f2 = p.true_friction(), p.true_friction(2.0)
+    assert (f0.sigma_0, f0.sigma_1, f0.q_dot_s, f0.T_c) == pytest.approx((172.8, 2.35, 0.1, 0.088), rel=1e-15)
+    assert f2.T_c == pytest.approx(0.088 * (1 + 0.5 * (1 - math.exp(-2.0))), rel=1e-15)
+    plant = BallScrewPlant(p)
+    assert plant.friction_at(2.0).params.T_s == pytest.approx(0.11 * (1 + 0.5 * (1 - math.exp(-2.0))), rel=1e-15)
+    with pytest.raises(ParameterError, match=r"^PlantParams: with the scale factors applied, LuGreParams\.T_s = "
+                                             r"0\.11 N\.m is below T_c = 0\.176 N\.m"):
+        PlantParams.from_flat(T_c_scale=2.0)
+
+
+def test_plant_starts_at_rest_where_it_is_told():
+    # the velocity estimate starts at the initial state: q0 = 0.3 rad at rest stays at rest (to
+    # 1e-9 rad/s after 10 steps), q_dot0 = 0.1 rad/s is the first estimate; no torque applied yet
+    from fmus.models import PlantParams
+
+    plant = BallScrewPlant(PlantParams.from_flat(q0=0.3))
+    assert plant.output(0.0, [0.0]).u_applied == 0.0
+    for k in range(10):
+        plant.update(k * 1e-3, [0.0], 1e-3)
+    assert abs(plant.output(plant.t, [0.0]).q_dot) < 1e-9
+    assert BallScrewPlant(PlantParams.from_flat(q_dot0=0.1)).output(0.0, [0.0]).q_dot == 0.1
+    ripple = BallScrewPlant(PlantParams.from_flat(ripple_amplitude=0.01, q0=0.1))  # T_d_ahead before any step
+    assert ripple.output(0.0, [0.0]).T_d_ahead == pytest.approx(0.01 * math.sin(4.0 * 0.1), abs=1e-6)
+
+
+def test_counter_unwrapper_undoes_the_wrap_of_a_16_bit_register():
+    # a signed 16-bit count: registers 0..65535, the count continues across the wrap both ways
+    from fmus.models.sensors import CounterUnwrapper
+
+    u = CounterUnwrapper(16)
+    assert u.count == 0 and u.last_register == 0
+    assert [u.update(r) for r in (65530, 6, 32000, 64000, 100)] == [-6, 6, 32000, 64000, 65636]  # moves < 2^15
+    assert CounterUnwrapper(16, 65535).count == -1 and CounterUnwrapper(16, 70000).last_register == 70000 - 65536
+    assert CounterUnwrapper(16, 5, 65541).count == 65541
+    assert [u.update(r) for r in (32000, 6)] == [65536 + 32000, 65536 + 6]  # back by 31994, more than 2^14
+    assert (CounterUnwrapper(16, 20000).count, CounterUnwrapper(16, 32768).count) == (20000, -32768)
+
+
+def test_velocity_observer_gain_places_the_error_poles_at_exp_minus_omega_t():
+    # (I - L C) Phi with the hand-built double integrator with disturbance has the characteristic
+    # polynomial (z - e^(-omega T))^3 (coefficients to 1e-12); Phi and Gamma as built by hand
+    from fmus.models.velocity import VelocityObserver, VelocityObserverParams, observer_gain
+
+    J, omega, T = 0.246, 150.0, 1e-3
+    Phi = np.array([[1.0, T, -T * T / (2 * J)], [0.0, 1.0, -T / J], [0.0, 0.0, 1.0]])
+    Phi_got, Gamma, L = observer_gain(J, omega, T)
+    np.testing.assert_array_equal(Phi_got, Phi)
+    np.testing.assert_array_equal(Gamma, [T * T / (2 * J), T / J, 0.0])
+    A = (np.eye(3) - np.outer(L, [1.0, 0.0, 0.0])) @ Phi
+    np.testing.assert_allclose(np.poly(A), np.poly([math.exp(-omega * T)] * 3), rtol=0, atol=1e-12)
+    obs = VelocityObserver(VelocityObserverParams(), T)
+    assert (obs.q, obs.v, obs.d) == (0.0, 0.0, 0.0)
+    with pytest.raises(ParameterError, match=r"^VelocityObserver: inertia J = 0\.0 must be positive$"):
+        VelocityObserver(VelocityObserverParams(), T, J=0.0)
