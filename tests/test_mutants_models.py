@@ -1333,3 +1333,29 @@ def test_velocity_observer_gain_places_the_error_poles_at_exp_minus_omega_t():
     assert (obs.q, obs.v, obs.d) == (0.0, 0.0, 0.0)
     with pytest.raises(ParameterError, match=r"^VelocityObserver: inertia J = 0\.0 must be positive$"):
         VelocityObserver(VelocityObserverParams(), T, J=0.0)
+
+
+def test_model_construction_and_steps_are_checked_by_name():
+    with pytest.raises(TypeError, match=r"^BallScrewPlant takes PlantParams, not TrajectoryParams$"):
+        BallScrewPlant(TrajectoryParams())
+    assert BallScrewPlant().nominal_step == 1e-3
+    for step in (0.0, math.inf, -1e-3):
+        with pytest.raises(InputError, match=rf"^BallScrewPlant: step {step} s must be positive and finite$"):
+            BallScrewPlant(step=step)
+    plant = BallScrewPlant()
+    for dt in (0.0, math.inf, -1e-3):
+        with pytest.raises(InputError, match=rf"^BallScrewPlant: step size {dt} s must be positive and finite$"):
+            plant.update(0.0, [0.0], dt)
+
+
+def test_records_check_their_values_and_groups_by_name():
+    from fmus.models import PlantParams
+    from fmus.models.friction import LuGreParams
+    from fmus.models.params import ParamSpec
+
+    with pytest.raises(ParameterError, match=r"out of range"):
+        ParamSpec("s", "x", lt=1.5).check("R", "x", 1.5)  # the open bound itself is outside
+    with pytest.raises(ParameterError, match=r"^LuGreParams\.sigma_0 = -1"):
+        LuGreParams(sigma_0=-1.0)
+    with pytest.raises(ParameterError, match=r"^PlantParams\.friction must be a LuGreParams, not TrajectoryParams$"):
+        PlantParams(friction=TrajectoryParams())
