@@ -99,7 +99,7 @@ DESELECTED = {
     "tests/test_estimator.py::test_learns_a_position_ripple_online": "9 s: 40 s of learning (module fixture)",
     "tests/test_estimator.py::test_aligned_inputs_avoid_learning_the_lag": "6 s: two more 40 s learning runs",
     "tests/test_plant.py::test_encoder_counter_wrap_is_undone":
-        "7 s: 30000 steps of two plants; the adapter's wrap test and a short one here cover the unwrapper",
+        "7 s: 30000 steps of two plants; a 16-bit unwrapper test in test_mutants_models.py covers the unwrapper",
 }
 #: --quick: the models only, with their own tests
 QUICK_TESTS = [t for t in TESTS if t.split("::")[0] not in ("tests/test_master.py", "tests/test_adapter.py",
