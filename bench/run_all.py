@@ -212,6 +212,10 @@ def sweeps(system: str) -> dict:
             return res
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
             address = cluster.scheduler_address.replace("tcp://", "dask://")
+            # once per worker, not per run: its first task imports the project and numpy (reported apart)
+            t0 = time.perf_counter()
+            sweep(study(2, 0.1), Path(d) / "warm", executor=address, jobs=2, show_progress=False)
+            res["dask warm-up (2 runs of 0.1 s: the workers' first imports), s"] = time.perf_counter() - t0
             for label, executor in (("local", "local"), ("dask", address)):
                 t0 = time.perf_counter()
                 summary = sweep(study(8, 10.0), Path(d) / label, executor=executor, jobs=2, show_progress=False)
