@@ -1,7 +1,7 @@
 """The 40 s closed-loop runs the benchmark tests read, one cache per test process.
 
 The benchmark is split over three test files (R1; R2 and R3; the second seed) so that
-pytest-xdist (one worker per file) spreads its 50 runs over both cores; each file asks
+pytest-xdist (one worker per file) spreads its 52 runs over both cores; each file asks
 for the runs it checks and this module runs each one once in its process.
 """
 import functools

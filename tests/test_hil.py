@@ -132,9 +132,8 @@ def test_hil_over_udp_tracks_like_the_simulation(system, rig_factory, tmp_path):
     assert ends_safe(rig)
     # the shadow plant: the same commands through the plant FMU, open loop (the position
     # residual integrates; the velocity residual is the first look: measured 5 % on a quiet
-    # machine, 21 % once with the suite's other worker busy, when late samples moved the
-    # instants at which the rig applied its commands; half the signal still fails a shadow
-    # that does not follow the rig)
+    # machine, 21 % once in four full runs with the suite's other worker busy, cause not
+    # investigated; half the signal still fails a shadow that does not follow the rig)
     shadow = subprocess.run([sys.executable, "-m", "orchestrator", "shadow", str(out), "--system", str(system),
                              "--out", str(tmp_path / "shadow")], env=ENV, cwd=ROOT, capture_output=True, text=True,
                             timeout=120)
@@ -247,7 +246,7 @@ def test_rig_killed_mid_run(system, rig_factory, tmp_path):
 def test_replies_later_than_the_deadline(system, rig_factory, tmp_path):
     # from 1 s every sample comes 2 ms late: every command misses its deadline; the run
     # stops after 100 in a row, 0.1 s later (the machine's own jitter does not: with the
-    # suite's other worker busy, a descheduled process missed 10 in a row once, at 0.29 s;
+    # suite's other worker busy, 10 in a row happened once before the fault, at 0.29 s;
     # the abort policy, which stops at the first, is tested with a fake device in test_adapter.py)
     rig = rig_factory("--fault", "delay=2ms@1")
     out = tmp_path / "late.csv"

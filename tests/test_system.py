@@ -387,7 +387,7 @@ def test_compare_on_every_reference_writes_one_report(system, tmp_path):
     summary = (tmp_path / "report.md").read_text()
     for ref, res in results["references"].items():
         alone = json.loads((tmp_path / ref / "results.json").read_text())
-        assert alone["reference"] == ref and alone["scenarios"] == res["scenarios"] == alone["scenarios"]
+        assert alone["reference"] == ref and alone["scenarios"] == res["scenarios"]
         assert set(res["scenarios"]["S3"]) == {"AB", "ABFO", "ABFORO", "oracle"}
         claims = {c["claim"] for c in res["checks"]}
         assert ("ABFORO <= 0.9 x ABFO" in claims) == (ref == "R1") and "ABFORO <= 1.01 x ABFO" in claims

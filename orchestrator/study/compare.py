@@ -17,7 +17,7 @@ from typing import Sequence
 
 from orchestrator.cosim import signals
 from orchestrator.cosim.errors import UsageError
-from orchestrator.cosim.outputs import OutputLock, check_writable
+from orchestrator.cosim.outputs import OutputLock, check_writable, partial_path
 
 from .experiment import MODES, RECORD, REFERENCES, SCENARIOS, STEP, STOP_TIME, evaluate_claims, metrics, \
     run_values, window_for
@@ -113,17 +113,14 @@ def _compare(scenarios, references, overrides, out: Path, system: str, backend, 
     per_reference = {}
     for r in references:
         table = {s: {m: outcomes[r, s, m]["metrics"] for m in MODES} for s in scenarios}
-        per_reference[r] = {"reference": r, "window": common["window"], "scenarios": table,
-                            "checks": evaluate_claims(table, r), **common}
+        per_reference[r] = {"reference": r, "scenarios": table, "checks": evaluate_claims(table, r), **common}
+    for r, results in per_reference.items():  # one reference: DIR itself; several: DIR/<reference>/
+        folder = out if single else out / r
+        folder.mkdir(exist_ok=True)
+        _write_json(folder / "results.json", results)
+        write_report(folder, results, {(s, m): v["series"] for (rr, s, m), v in outcomes.items() if rr == r})
     if single:
-        results = per_reference[references[0]]
-        _write_json(out / "results.json", results)
-        write_report(out, results, {(s, m): v["series"] for (_, s, m), v in outcomes.items()})
-        return results
-    for r, results in per_reference.items():
-        (out / r).mkdir(exist_ok=True)
-        _write_json(out / r / "results.json", results)
-        write_report(out / r, results, {(s, m): v["series"] for (rr, s, m), v in outcomes.items() if rr == r})
+        return per_reference[references[0]]
     results = {"references": per_reference, **common}
     _write_json(out / "results.json", results)
     write_summary(out, results)
@@ -131,7 +128,7 @@ def _compare(scenarios, references, overrides, out: Path, system: str, backend, 
 
 
 def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".partial")
+    tmp = partial_path(path)
     tmp.write_text(json.dumps(data, indent=2))
     tmp.replace(path)  # whole or not at all
 

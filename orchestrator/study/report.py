@@ -99,8 +99,7 @@ def _disturbance(plt, data):
     ax.plot(d["time"], d["plant.T_f"] - d["controller.T_f_hat"] + d["plant.T_d"], color="0.6", lw=0.6,
             label="true lumped T_f - T_f_hat + T_d")
     ax.plot(d["time"], d["estimator.T_d_dob"], lw=0.8, label="T_d_dob")
-    if "estimator.T_d_target" in d:
-        ax.plot(d["time"], d["estimator.T_d_target"], lw=0.8, label="T_d_target (T_d_dob minus its fit on T_f_hat's terms)")
+    ax.plot(d["time"], d["estimator.T_d_target"], lw=0.8, label="T_d_target (T_d_dob minus its fit on T_f_hat's terms)")
     ax.plot(d["time"], d["estimator.T_d_hat"], lw=0.8, label="T_d_hat (RNN)")
     ax.plot(d["time"], d["controller.E_hat"], lw=0.8, label="E_hat")
     ax.set_ylabel("N m")
