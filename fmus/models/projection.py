@@ -29,7 +29,12 @@ __all__ = ["ForgettingRls"]
 
 class ForgettingRls:
     """theta, P and lambda as public attributes; :meth:`update` is one step of the
-    equations above and returns the a-priori residual e(n)."""
+    equations above and returns the a-priori residual e(n).
+
+    The state is kept in plain Python floats (lists): with m = 3 regressors a step is a
+    few dozen multiply-adds, for which numpy's per-call cost (about 1 us a call, eight
+    calls) is several times the arithmetic. ``theta`` and ``P`` read as arrays.
+    """
 
     def __init__(self, n: int, forgetting: float, p0: float, p_max: float | None = None):
         if not 0.0 < forgetting <= 1.0:
@@ -41,32 +46,61 @@ class ForgettingRls:
         self.reset()
 
     def reset(self) -> None:
-        self.theta = np.zeros(self.n)
-        self.P = np.eye(self.n) * self.p0
+        n = self.n
+        self._theta = [0.0] * n
+        self._P = [[self.p0 if i == j else 0.0 for j in range(n)] for i in range(n)]
 
-    def residual(self, phi: np.ndarray, d: float) -> float:
+    @property
+    def theta(self) -> np.ndarray:
+        """theta(n), a copy (shape (m,))."""
+        return np.array(self._theta, dtype=float)
+
+    @property
+    def P(self) -> np.ndarray:
+        """P(n), a copy (shape (m, m))."""
+        return np.array(self._P, dtype=float).reshape(self.n, self.n)
+
+    def residual(self, phi, d: float) -> float:
         """e = d - theta^T phi with the current theta (no state change)."""
-        return d - float(self.theta @ phi)
+        return d - sum(t * x for t, x in zip(self._theta, phi))
 
-    def update(self, phi: np.ndarray, d: float) -> float:
-        """One RLS step with regressors phi(n) and target d(n); returns the a-priori residual."""
+    def update(self, phi, d: float) -> float:
+        """One RLS step with regressors phi(n) (m floats) and target d(n); returns the
+        a-priori residual."""
         if not math.isfinite(d):
             raise InputError(f"RLS target {d} is not finite")
-        e = self.residual(phi, d)                         # e(n) = d(n) - theta^T phi(n)
-        Pphi = self.P @ phi
-        denom = self.forgetting + float(phi @ Pphi)
-        k = Pphi / denom                                  # k(n)
-        self.theta += k * e                               # theta(n)
-        self.P -= np.outer(k, Pphi)                       # P - k phi^T P (symmetric: k is P phi / denom)
-        self.P /= self.forgetting                         # / lambda
-        tr = float(np.trace(self.P))
-        if tr > self.n * self.p_max:                      # no covariance wind-up
-            self.P *= self.n * self.p_max / tr
+        phi = phi.tolist() if isinstance(phi, np.ndarray) else [float(x) for x in phi]
+        if len(phi) != self.n:
+            raise InputError(f"RLS regressor has {len(phi)} values; this fit has {self.n}")
+        lam, P, theta, m = self.forgetting, self._P, self._theta, self.n
+        e = d                                                       # e(n) = d(n) - theta^T phi(n)
+        for t, x in zip(theta, phi):
+            e -= t * x
+        Pphi = []                                                   # P(n-1) phi(n)
+        denom = lam                                                 # lambda + phi^T P phi
+        for row, x in zip(P, phi):
+            y = 0.0
+            for p, f in zip(row, phi):
+                y += p * f
+            Pphi.append(y)
+            denom += x * y
+        k = [y / denom for y in Pphi]                               # k(n)
+        self._theta = [t + ki * e for t, ki in zip(theta, k)]       # theta(n)
+        # (P - k phi^T P) / lambda, with phi^T P = (P phi)^T for the symmetric P
+        P = [[(p - ki * y) / lam for p, y in zip(row, Pphi)] for row, ki in zip(P, k)]
+        tr = 0.0
+        for i in range(m):
+            tr += P[i][i]
+        if tr > m * self.p_max:                                     # no covariance wind-up
+            c = m * self.p_max / tr
+            P = [[p * c for p in row] for row in P]
+        self._P = P
         return e
 
     def state(self) -> dict:
-        return {"theta": self.theta.tolist(), "P": self.P.tolist()}
+        return {"theta": list(self._theta), "P": [list(row) for row in self._P]}
 
     def load_state(self, state: dict) -> None:
-        self.theta = np.array(state["theta"], dtype=float).reshape(self.n)
-        self.P = np.array(state["P"], dtype=float).reshape(self.n, self.n)
+        theta = np.array(state["theta"], dtype=float).reshape(self.n)
+        P = np.array(state["P"], dtype=float).reshape(self.n, self.n)
+        self._theta, self._P = theta.tolist(), P.tolist()
