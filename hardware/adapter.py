@@ -19,6 +19,12 @@ every backend (hardware.backends):
   resynchronise on the newest sample, abort);
 - soft position and velocity limits, a host watchdog (no sample within
   ``sample_timeout``), lost samples by the rig's sample counter;
+- an encoder-loss guard: a command of at least ``stall_torque`` held for ``stall_time``
+  with no change of the encoder count stops the run. A soft limit cannot see motion the
+  encoder does not report: with a frozen count the controller's command grows while
+  the real axis runs away (with the virtual rig's ``--fault stuck``: 0.45 rad in 0.5 s,
+  then the hardware limit switch). A free axis under 0.5 N m, 4.5 times the break-away
+  torque, moves a count (0.16 mrad) within about 15 ms; the guard waits 0.1 s;
 - the safe state (0 V, amplifier disabled) on every way out: :meth:`BallScrewRig.close`
   is called by the component on success, errors and signals; the rig's own watchdog
   covers a host that dies.
@@ -72,6 +78,10 @@ class RigParams(Params):
                             ge=0, le=2**31 - 1, integer=True)
     max_lost: int = param(10, "1", "stop the run when more than this many samples in a row are lost (0: never)",
                           ge=0, le=2**31 - 1, integer=True)
+    stall_torque: float = param(0.5, "N.m", "encoder-loss guard: a command of at least this magnitude ...", gt=0.0)
+    stall_time: float = param(0.1, "s", "... held this long with no change of the encoder count stops the run "
+                              "(0: never; an axis held against a load needs stall_torque above its holding torque)",
+                              ge=0.0, le=60.0)
 
     def _check_relations(self) -> None:
         if not self.actuator.dac_bits:
@@ -178,6 +188,7 @@ class BallScrewRig(Model):
         self.timing: TimingMonitor | None = None
         self._pending = False
         self._first = None
+        self._still = (None, 0)  # (count, rig time in ns) since which the count is unchanged under a large command
 
     def open(self, period: float) -> None:
         """Connect and configure at this sample period (the clock starts at the first read)."""
@@ -258,6 +269,7 @@ class BallScrewRig(Model):
         count = self.unwrapper.update(s.register)
         self.q = p.q0 + count * self.resolution
         self.q_dot = self.observer.correct(self.q)
+        self._check_stall(count, s)
         if s.status & RigStatus.FAULT or s.status & RigStatus.LIMIT:
             raise RigFault(f"the rig reports {'a fault' if s.status & RigStatus.FAULT else 'a limit switch'} at "
                            f"sample {s.sample} (status 0x{s.status:04x}); stopped in the safe state")
@@ -269,6 +281,20 @@ class BallScrewRig(Model):
         if abs(self.q_dot) > p.q_dot_limit:
             raise RigFault(f"velocity limit: q_dot = {self.q_dot:.4g} rad/s is beyond +-{p.q_dot_limit:g} rad/s at "
                            f"sample {s.sample}; stopped in the safe state")
+
+    def _check_stall(self, count: int, s: Sample) -> None:
+        """The encoder-loss guard; ``self.u_applied`` is the command in force over the
+        period that ended with sample s."""
+        p = self.params
+        if count != self._still[0] or abs(self.u_applied) < p.stall_torque:
+            self._still = (count, s.rig_time_ns)
+        elif p.stall_time and s.rig_time_ns - self._still[1] >= round(p.stall_time * 1e9):
+            held = (s.rig_time_ns - self._still[1]) * 1e-9
+            raise RigFault(f"encoder stalled: the count has not changed for {held:.3g} s while the command stayed at "
+                           f"|u| >= {p.stall_torque:g} N m (u = {self.u_applied:+.3g} N m at sample {s.sample}); "
+                           "stopped in the safe state; check the encoder's cable and supply (an axis held against "
+                           "a load: raise plant.stall_torque above its holding torque; plant.stall_time = 0 turns "
+                           "the guard off)")
 
     def _missed(self, s: Sample) -> None:
         timing, p = self.timing, self.params

@@ -27,7 +27,8 @@ class FakeRig(RigBackend):
     url = "fake://rig"
     owns_clock = True
 
-    def __init__(self, late_from=None, lost_at=(), status_at=None, backlog_at=None, register_offset=0):
+    def __init__(self, late_from=None, lost_at=(), status_at=None, backlog_at=None, register_offset=0,
+                 frozen_from=None):
         self.period = H
         self.plant = BallScrewPlant(PlantParams.from_flat(dac_bits=0, counts_per_rev=0), step=H)
         self.encoder = Encoder(EncoderParams())
@@ -42,9 +43,13 @@ class FakeRig(RigBackend):
         self.backlog_at, self.register_offset = backlog_at, register_offset
         self.silent = False
         self.lost = 0
+        self.frozen_from, self.frozen = frozen_from, None  # the encoder's register stops changing there
 
     def _sample(self) -> Sample:
         reg = (self.encoder.count(self.plant.q) + self.register_offset) % 2**32
+        if self.frozen_from is not None and self.k >= self.frozen_from:
+            self.frozen = reg if self.frozen is None else self.frozen
+            reg = self.frozen
         return Sample(self.k, reg, self.status_at.get(self.k, 0), self.k * 1_000_000, self.applied, self.k * 1_000_000)
 
     def open(self, period, timeout):
@@ -170,6 +175,20 @@ def test_soft_limits():
         drive(make(FakeRig(), q_limit=0.01), 3000, u=lambda k: 0.5)
     with pytest.raises(RigFault, match="velocity limit"):
         drive(make(FakeRig(), q_dot_limit=0.05), 3000, u=lambda k: 0.5)
+
+
+def test_a_frozen_encoder_under_a_large_command_stops_the_run():
+    # the register freezes at sample 200 while the axis accelerates under 0.8 N m: the count
+    # last changed at sample 200, so the guard (0.5 N m, 0.1 s) stops the run at sample 300
+    with pytest.raises(RigFault, match=r"encoder stalled: the count has not changed for 0\.1 s .* at sample 300\)"):
+        drive(make(FakeRig(frozen_from=200)), 1000, u=lambda k: 0.8)
+    rows = drive(make(FakeRig()), 1000, u=lambda k: 0.8)  # the same command on a free axis: no stop
+    assert rows[-1, 0] > 1.0  # it moved 1.4 rad
+    # below stall_torque, or with the guard off, a frozen count is not a stall
+    drive(make(FakeRig(frozen_from=200)), 1000, u=lambda k: 0.45)
+    drive(make(FakeRig(frozen_from=200), stall_time=0.0), 1000, u=lambda k: 0.8)
+    with pytest.raises(RigFault, match=r"for 0\.3 s .* at sample 500\)"):
+        drive(make(FakeRig(frozen_from=200), stall_time=0.3), 1000, u=lambda k: 0.8)
 
 
 def test_a_silent_rig_times_out_and_the_close_is_safe():

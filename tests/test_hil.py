@@ -269,6 +269,24 @@ def test_lost_packets_are_counted_and_a_burst_stops_the_run(system, rig_factory,
     assert rig.proc.wait(10) == 0 and ends_safe(rig)
 
 
+def test_a_frozen_encoder_stops_the_run_before_the_axis_runs_away(system, rig_factory, tmp_path):
+    # from 1 s the rig's encoder register freezes while the axis still moves: the controller
+    # sees a growing error and its command grows. Without the guard the axis ran 0.45 rad in
+    # the next 0.5 s and on to the rig's limit switch (20 rad) at 2.96 s; the guard (0.5 N m
+    # held 0.1 s with no count) stopped it at 1.15 s; the axis, coasting after, moved 0.048 rad in all
+    rig = rig_factory("--fault", "stuck@1")
+    out = tmp_path / "stuck.csv"
+    r = hil(system, rig.url, out, "--stop-time", 5)
+    assert r.returncode == 1
+    one_line(r.stderr, "encoder stalled")
+    result = read(out)
+    assert 1.05 <= result["time"][-1] <= 1.5
+    assert rig.proc.wait(10) == 0 and ends_safe(rig)
+    rows = rig.records()
+    frozen = rows["q_true"][np.searchsorted(rows["time"], 1.0)]
+    assert np.max(np.abs(rows["q_true"] - frozen)) < 0.1
+
+
 def test_counter_wrap_is_undone(system, rig_factory, tmp_path):
     # the rig's 32-bit counter starts 100 counts below the wrap: R1 crosses it in 0.2 s.
     # A wrap is not a fault for the adapter: the run completes and tracks as without it.
