@@ -266,22 +266,34 @@ def area_of(path: str) -> str:
     return next(a for a, files in AREAS.items() if path in files)
 
 
+#: what pytest's collection of a test module does first: import it, after conftest.py, with tests/ on
+#: sys.path (its default "prepend" import mode); an exception there is a collection error (exit 2)
+_IMPORT_CHECK = """
+import importlib, sys
+sys.path[:0] = ['.', 'tests']
+for name in sys.argv[1:]:
+    try:
+        importlib.import_module(name)
+    except BaseException:
+        sys.exit(2)
+"""
+
+
 def breaks_import(work: Path, name: str, tests: list[str]) -> bool:
-    """Whether mutant ``name`` makes collecting one of its test modules fail (pytest exit code 2).
+    """Whether mutant ``name`` makes importing one of its test modules fail.
 
     mutmut runs a mutant's tests by node id; when the mutant breaks the import of a test
     module (a module-level record built with the mutant active), pytest finds "no collectors"
     for the ids, exits with 4 and mutmut files the mutant as suspicious, although every test
-    of that module fails with it."""
+    of that module fails with it. One Python process imports conftest.py and the test modules
+    as pytest's collection would; a pytest --collect-only per module (the former check) gave
+    the same verdicts and took 13 of make mutate's 41 minutes."""
     env = {**os.environ, "MUTANT_UNDER_TEST": name, "COSIM_TEST_NORMAL_EXIT": "1"}
     env.pop("PYTHONPATH", None)
-    code = "import sys, pytest; sys.path.insert(0, '.'); sys.exit(pytest.main(sys.argv[1:]))"
-    for module in sorted({t.split("::")[0] for t in tests}):
-        args = ["--collect-only", "-q", "-p", "no:cacheprovider", module]
-        r = subprocess.run([sys.executable, "-c", code, *args], cwd=work / "mutants", env=env, capture_output=True)
-        if r.returncode == 2:
-            return True
-    return False
+    modules = ["conftest"] + sorted({Path(t.split("::")[0]).stem for t in tests})
+    r = subprocess.run([sys.executable, "-c", _IMPORT_CHECK, *modules], cwd=work / "mutants", env=env,
+                       capture_output=True)
+    return r.returncode == 2
 
 
 def collect(work: Path, paths: list[str]) -> list[dict]:
@@ -314,7 +326,7 @@ def collect(work: Path, paths: list[str]) -> list[dict]:
                 suspicious += [(entry, tests)] if status == "suspicious" else []
     finally:
         os.chdir(cwd)
-    with ThreadPoolExecutor(os.cpu_count() or 2) as pool:  # one pytest collection per test module
+    with ThreadPoolExecutor(os.cpu_count() or 2) as pool:  # one import check per suspicious mutant
         for (entry, _), broken in zip(suspicious, pool.map(lambda et: breaks_import(work, et[0]["name"], et[1]),
                                                            suspicious)):
             if broken:
@@ -361,9 +373,9 @@ def write_report(out: Path, mutants: list[dict], info: dict) -> None:
              f"- deselected: {' '.join(info['deselected']) or 'none'}", "",
              "Score: killed / (killed + survived + suspicious), where killed counts the timeouts, the "
              "segfaults (a mutant that crashes the test process is detected) and the mutants that break "
-             "the import of their tests (mutmut's 'suspicious' ones, checked by collecting each test "
-             "module with the mutant active); 'no tests' (no selected test reaches the function, or none "
-             "of the ones that do is in TESTS_FOR for its file) is left out.", ""]
+             "the import of their tests (mutmut's 'suspicious' ones, checked by importing their test "
+             "modules with the mutant active, as pytest's collection does); 'no tests' (no selected test "
+             "reaches the function, or none of the ones that do is in TESTS_FOR for its file) is left out.", ""]
     lines += table({**by_area, **overall}, "area") + [""] + table(by_file, "file") + [""]
     lines += ["## Mutants not killed", ""]
     for m in sorted((m for m in mutants if not m["status"].startswith("killed")),

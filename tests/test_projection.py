@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from fmus.models.errors import InputError
+from fmus.models.errors import InputError, StateError
 from fmus.models.projection import ForgettingRls
 
 
@@ -63,3 +63,28 @@ def test_state_round_trip_and_bad_values():
         ForgettingRls(3, 1.5, p0=1.0)
     with pytest.raises(InputError, match="not finite"):
         rls.update(phi, float("nan"))
+
+
+def test_regressors_as_any_sequence_and_of_the_wrong_length():
+    # the estimator passes a numpy slice; a list or a tuple is the same fit, to the bit
+    rng = np.random.default_rng(8)
+    a, b, c = (ForgettingRls(3, 0.999, p0=1e3) for _ in range(3))
+    for _ in range(200):
+        phi, d = rng.normal(size=3), rng.normal()
+        assert a.update(phi, d) == b.update(list(phi), d) == c.update(tuple(float(x) for x in phi), d)
+    np.testing.assert_array_equal(a.theta, b.theta)
+    np.testing.assert_array_equal(a.P, c.P)
+    with pytest.raises(InputError, match="RLS regressor has 2 values; this fit has 3"):
+        a.update([0.1, 0.2], 0.0)
+
+
+def test_a_state_of_another_size_is_refused():
+    rls = ForgettingRls(3, 0.99, p0=10.0)
+    two = ForgettingRls(2, 0.99, p0=10.0).state()
+    with pytest.raises(StateError, match="2 parameters and a 2-row covariance; this one has 3 and 3 x 3"):
+        rls.load_state(two)
+    for part, cut in (("P", lambda s: s["P"][1].pop()), ("theta", lambda s: s["theta"].pop())):
+        bad = rls.state()
+        cut(bad)  # a ragged covariance; a parameter missing
+        with pytest.raises(StateError, match="this one has 3 and 3 x 3"):
+            rls.load_state(bad)

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, StateError
 
 __all__ = ["ForgettingRls"]
 
@@ -59,10 +59,6 @@ class ForgettingRls:
     def P(self) -> np.ndarray:
         """P(n), a copy (shape (m, m))."""
         return np.array(self._P, dtype=float).reshape(self.n, self.n)
-
-    def residual(self, phi, d: float) -> float:
-        """e = d - theta^T phi with the current theta (no state change)."""
-        return d - sum(t * x for t, x in zip(self._theta, phi))
 
     def update(self, phi, d: float) -> float:
         """One RLS step with regressors phi(n) (m floats) and target d(n); returns the
@@ -101,6 +97,10 @@ class ForgettingRls:
         return {"theta": list(self._theta), "P": [list(row) for row in self._P]}
 
     def load_state(self, state: dict) -> None:
-        theta = np.array(state["theta"], dtype=float).reshape(self.n)
-        P = np.array(state["P"], dtype=float).reshape(self.n, self.n)
-        self._theta, self._P = theta.tolist(), P.tolist()
+        """Restore a :meth:`state` (theta: m values, P: m rows of m values)."""
+        theta = [float(x) for x in state["theta"]]
+        P = [[float(x) for x in row] for row in state["P"]]
+        if len(theta) != self.n or len(P) != self.n or any(len(row) != self.n for row in P):
+            raise StateError(f"saved RLS fit has {len(theta)} parameters and a {len(P)}-row covariance; "
+                             f"this one has {self.n} and {self.n} x {self.n}")
+        self._theta, self._P = theta, P
