@@ -287,7 +287,7 @@ def breaks_import(work: Path, name: str, tests: list[str]) -> bool:
     for the ids, exits with 4 and mutmut files the mutant as suspicious, although every test
     of that module fails with it. One Python process imports conftest.py and the test modules
     as pytest's collection would; a pytest --collect-only per module (the former check) gave
-    the same verdicts and took 13 of make mutate's 41 minutes."""
+    the same verdicts and took 13 minutes after mutmut's 28 in the first run of record."""
     env = {**os.environ, "MUTANT_UNDER_TEST": name, "COSIM_TEST_NORMAL_EXIT": "1"}
     env.pop("PYTHONPATH", None)
     modules = ["conftest"] + sorted({Path(t.split("::")[0]).stem for t in tests})
