@@ -180,8 +180,11 @@ def test_soft_limits():
 def test_a_frozen_encoder_under_a_large_command_stops_the_run():
     # the register freezes at sample 200 while the axis accelerates under 0.8 N m: the count
     # last changed at sample 200, so the guard (0.5 N m, 0.1 s) stops the run at sample 300
-    with pytest.raises(RigFault, match=r"encoder stalled: the count has not changed for 0\.1 s .* at sample 300\)"):
+    with pytest.raises(RigFault, match=r"encoder stalled: the count has not changed for 0\.1 s .* at sample 300\)") as e:
         drive(make(FakeRig(frozen_from=200)), 1000, u=lambda k: 0.8)
+    assert str(e.value).endswith("stopped in the safe state; check the encoder's cable and supply (an axis held "
+                                 "against a load: raise plant.stall_torque above its holding torque; "
+                                 "plant.stall_time = 0 turns the guard off)")
     rows = drive(make(FakeRig()), 1000, u=lambda k: 0.8)  # the same command on a free axis: no stop
     assert rows[-1, 0] > 1.0  # it moved 1.4 rad
     # below stall_torque, or with the guard off, a frozen count is not a stall
