@@ -23,8 +23,9 @@ every backend (hardware.backends):
   with no change of the encoder count stops the run. A soft limit cannot see motion the
   encoder does not report: with a frozen count the controller's command grows while
   the real axis runs away (with the virtual rig's ``--fault stuck``: 0.45 rad in 0.5 s,
-  then the hardware limit switch). A free axis under 0.5 N m, 4.5 times the break-away
-  torque, moves a count (0.16 mrad) within about 15 ms; the guard waits 0.1 s;
+  then the hardware limit switch). A free axis at rest under 0.5 N m, 4.5 times the
+  break-away torque, moves a count (0.16 mrad) in 14 ms (J q'' = 0.5 - 0.11 N m); the
+  guard waits 0.1 s;
 - the safe state (0 V, amplifier disabled) on every way out: :meth:`BallScrewRig.close`
   is called by the component on success, errors and signals; the rig's own watchdog
   covers a host that dies.
@@ -78,10 +79,11 @@ class RigParams(Params):
                             ge=0, le=2**31 - 1, integer=True)
     max_lost: int = param(10, "1", "stop the run when more than this many samples in a row are lost (0: never)",
                           ge=0, le=2**31 - 1, integer=True)
-    stall_torque: float = param(0.5, "N.m", "encoder-loss guard: a command of at least this magnitude ...", gt=0.0)
-    stall_time: float = param(0.1, "s", "... held this long with no change of the encoder count stops the run "
-                              "(0: never; an axis held against a load needs stall_torque above its holding torque)",
-                              ge=0.0, le=60.0)
+    stall_torque: float = param(0.5, "N.m", "encoder-loss guard: a command at least this large, held stall_time "
+                                "with no change of the encoder count, stops the run (above any holding torque)",
+                                gt=0.0)
+    stall_time: float = param(0.1, "s", "encoder-loss guard: how long a command of at least stall_torque may go "
+                              "with no change of the encoder count (0: never stop)", ge=0.0, le=60.0)
 
     def _check_relations(self) -> None:
         if not self.actuator.dac_bits:

@@ -283,8 +283,8 @@ def test_a_frozen_encoder_stops_the_run_before_the_axis_runs_away(system, rig_fa
     assert 1.05 <= result["time"][-1] <= 1.5
     assert rig.proc.wait(10) == 0 and ends_safe(rig)
     rows = rig.records()
-    frozen = rows["q_true"][np.searchsorted(rows["time"], 1.0)]
-    assert np.max(np.abs(rows["q_true"] - frozen)) < 0.1
+    after = rows["time"] >= 1.0
+    assert np.max(np.abs(rows["q_true"][after] - rows["q_true"][after][0])) < 0.1
 
 
 def test_counter_wrap_is_undone(system, rig_factory, tmp_path):

@@ -28,12 +28,12 @@ __all__ = ["ForgettingRls"]
 
 
 class ForgettingRls:
-    """theta, P and lambda as public attributes; :meth:`update` is one step of the
-    equations above and returns the a-priori residual e(n).
+    """:meth:`update` is one step of the equations above and returns the a-priori
+    residual e(n); ``theta`` and ``P`` read as arrays (copies), lambda is ``forgetting``.
 
     The state is kept in plain Python floats (lists): with m = 3 regressors a step is a
-    few dozen multiply-adds, for which numpy's per-call cost (about 1 us a call, eight
-    calls) is several times the arithmetic. ``theta`` and ``P`` read as arrays.
+    few dozen multiply-adds, and numpy's per-call cost was most of the time (a step took
+    7.3 us with numpy arrays, 4.4 us like this; bench figures in the README).
     """
 
     def __init__(self, n: int, forgetting: float, p0: float, p_max: float | None = None):
