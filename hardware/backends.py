@@ -25,7 +25,7 @@ from pathlib import Path
 
 from orchestrator.cosim.errors import UsageError
 
-from .dcp import (DcpError, DcpException, DcpMaster, DcpSlaveFault, DcpTimeout, SerialTransport,
+from .dcp import (DcpError, DcpException, DcpMaster, DcpSlaveFault, DcpTimeout, RigStatus, SerialTransport,
                   SlaveDescription, rig_description)
 
 from .device import RigBackend, RigFault, RigTimeout, Sample
@@ -115,6 +115,8 @@ class DcpBackend(RigBackend):
             raise RigTimeout(f"cannot send to the rig at {self.url}: {exc}") from None
 
     def safe(self) -> None:
+        """The safe command (dac_code 0, enable 0) three times (a datagram can be lost), then
+        a few periods at most for a sample in which the rig reports its amplifier off."""
         if self.master is None:
             return
         for _ in range(3):  # a datagram can be lost: say it more than once
@@ -123,6 +125,21 @@ class DcpBackend(RigBackend):
             except Exception as exc:  # noqa: BLE001 - the safe state must not raise
                 log.warning("rig %s: sending the safe command failed: %s", self.url, exc)
                 return
+        self._confirm_safe(max(5 * self.period, 0.01))
+
+    def _confirm_safe(self, timeout: float) -> None:
+        """Read samples until one shows the amplifier off (its tick had the safe command in
+        force, so the rig's own record shows it too); a rig that no longer answers is left to
+        its watchdog. Never raises."""
+        deadline = time.monotonic() + timeout
+        try:
+            while (left := deadline - time.monotonic()) > 0:
+                if not self.read(left).status & RigStatus.AMPLIFIER_ENABLED:
+                    return
+        except Exception:  # noqa: BLE001 - the safe state must not raise (a timeout: see below)
+            pass
+        log.warning("rig %s: no sample confirmed the safe command within %g ms; the rig's own watchdog "
+                    "turns it off", self.url, timeout * 1e3)
 
     def close(self) -> None:
         master, self.master = self.master, None
@@ -156,10 +173,12 @@ def parse_rig_url(url: str) -> tuple[str, str, dict[str, str]]:
     return scheme, where, dict(urllib.parse.parse_qsl(parts.query))
 
 
-def udp_address(where: str, url: str) -> tuple[str, int]:
+def udp_address(where: str, url: str, any_port: bool = False) -> tuple[str, int]:
+    """``HOST:PORT`` -> (host, port); ``any_port``: port 0 (a free one, for listening) is allowed."""
     host, _, port = where.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise UsageError(f"{url!r}: expected udp://HOST:PORT with a port in 1..65535")
+    if not host or not port.isdigit() or not (0 if any_port else 1) <= int(port) < 65536:
+        free = " (0: a free one)" if any_port else ""
+        raise UsageError(f"{url!r}: expected udp://HOST:PORT with a port in 1..65535{free}")
     return host, int(port)
 
 

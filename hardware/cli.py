@@ -98,8 +98,8 @@ def add_commands(sub, positive_float, default_system: str) -> None:
 
     p = sub.add_parser("rig", help="the virtual rig: the plant model behind a DCP slave, on its own clock")
     p.add_argument("--listen", default=DEFAULT_LISTEN, metavar="URL",
-                   help=f"udp://HOST:PORT or serial://PATH (serial://pty: a new pseudo-terminal); default "
-                        f"{DEFAULT_LISTEN}")
+                   help=f"udp://HOST:PORT (PORT 0: a free one, printed) or serial://PATH (serial://pty: a new "
+                        f"pseudo-terminal); default {DEFAULT_LISTEN}")
     p.add_argument("--describe", action="store_true", help="print the rig's DCP slave description (.dcpx) and exit")
     p.add_argument("--fault", action="append", metavar="KIND[=VALUE][@TIME]",
                    help="drop=P, delay=D, stuck, wrap, silent, die; from TIME s of rig time (repeatable)")

@@ -124,7 +124,10 @@ def serve_rig(listen: str, plant, *, faults=(), log_path=None, watchdog: float =
     scheme, where, query = parse_rig_url(listen)
     transport, pty_peer = None, None
     if scheme == "udp":
-        host, port = udp_address(where, listen)
+        host, port = udp_address(where, listen, any_port=True)
+        if port == 0:  # a free port, chosen by the system (tests, parallel rigs): announced below
+            transport, port = _free_udp_port(host, listen)
+            listen = f"udp://{host}:{port}"
     elif scheme == "serial":
         host, port = "0.0.0.0", 1
         transport, pty_peer, listen = _serial_endpoint(where, query, listen)
@@ -161,6 +164,17 @@ def serve_rig(listen: str, plant, *, faults=(), log_path=None, watchdog: float =
                 import os
                 os.close(pty_peer)
     return {None: 0, signal.SIGINT: 130, signal.SIGTERM: 143}[stopped["signal"]]
+
+
+def _free_udp_port(host: str, listen: str):
+    """A UDP transport bound to a port the system chose on host, and that port."""
+    from .dcp.transport import UdpTransport
+
+    try:
+        transport = UdpTransport((host, 0))
+    except OSError as exc:
+        raise UsageError(f"--listen {listen}: {exc.strerror or exc}") from None
+    return transport, transport.local_address[1]
 
 
 def _serial_endpoint(where: str, query: dict, listen: str):

@@ -6,6 +6,7 @@ master. With the real rig process see tests/test_hil.py.
 """
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 
 import numpy as np
@@ -218,3 +219,43 @@ def test_a_rig_needs_a_real_dac_and_encoder():
         make(FakeRig(), dac_bits=0)
     with pytest.raises(UsageError, match="counts_per_rev = 0"):
         make(FakeRig(), counts_per_rev=0)
+
+
+class _WrappingFakeRig(FakeRig):
+    """FakeRig whose 32-bit sample counter starts ``below`` counts short of the wrap."""
+
+    def __init__(self, below: int, **kw):
+        super().__init__(**kw)
+        self.below = below
+
+    def _sample(self) -> Sample:
+        s = super()._sample()  # applied_for: what the adapter answered, already on the wrapped count
+        return dataclasses.replace(s, sample=(s.sample + 2**32 - self.below) & 0xFFFFFFFF)
+
+
+@pytest.mark.parametrize("below", [None, 40], ids=["counter from 0", "counter wraps at sample 40"])
+def test_lost_and_skipped_samples_are_counted_as_the_device_dropped_them(below):
+    # the reference is the fake device's own account: lost_at are the samples it never sent
+    # (one of them inside the backlog, two across the counter's wrap), and at the backlog it
+    # queued six samples at once, of which the hold policy answers the newest and skips five.
+    # Per row, the "lost" output is the number of lost_at before the sample just read.
+    lost_at = {30, 39, 40, 52, 80, 81}
+    kw = dict(lost_at=lost_at, backlog_at=50)
+    fake = FakeRig(**kw) if below is None else _WrappingFakeRig(below, **kw)
+    rig = make(fake, overrun=HOLD, max_lost=5)
+    rows = drive(rig, 100)
+    report = rig.timing_report()
+    assert report["skipped"] == 5 and report["lost"] == len(lost_at) == rows[-1, rig.outputs().index("lost")]
+    k_of_row = [0]  # the device's sample index behind each row (the first sample: 0)
+    for k in range(1, 100):
+        nxt = k_of_row[-1] + 1
+        while nxt in lost_at:
+            nxt += 1
+        if k_of_row[-1] == 50:  # the backlog after sample 50: six queued, the newest answered
+            for _ in range(5):
+                nxt += 1
+                while nxt in lost_at:
+                    nxt += 1
+        k_of_row.append(nxt)
+    lost_by_row = [sum(1 for x in lost_at if x < k) for k in k_of_row]
+    np.testing.assert_array_equal(rows[:, rig.outputs().index("lost")], lost_by_row)

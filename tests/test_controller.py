@@ -263,3 +263,41 @@ def test_leakage_pulls_estimates_back_at_its_rate(mode, name):
     for _ in range(300):
         assert control_step(ctrl, x, 1e-3).y_2 == 0.0
     assert getattr(ctrl, name) - start == pytest.approx(start * (1 - 10.0 * 1e-3) ** 300, rel=1e-12)
+
+
+@pytest.mark.parametrize("mode", [0, ABFO, ABFORO])
+def test_one_step_of_every_law_against_a_hand_computation(mode):
+    # one update from a chosen state, every quantity written out from the module docstring's
+    # equations with Table 1's nominal model: the observers advanced exactly over dt, each
+    # adaptive law one explicit step with its regressor at t_n (the estimates before the
+    # step), no projection and no saturation active. Tolerance: rounding only.
+    J, k_1, T_c, T_s, q_dot_s, sigma_0 = 0.246, 20.0, 0.088, 0.11, 0.056, 86.4
+    gamma_0, gamma_3, gamma_4, rho, dt = 2e4, 2e6, 50.0, 5.0, 1e-3
+    q_d, q_d_dot, q_d_ddot, q, q_dot, T_d_hat = 0.01, 0.02, 0.1, 0.0105, 0.03, 0.001
+    z0, z1, a0, a3, a4, E = 1.0e-3, 2.0e-3, 80.0, 400.0, 4.0, 0.002
+    ctrl = BacksteppingController(ControllerParams(mode=mode))
+    ctrl.z0_hat, ctrl.z1_hat, ctrl.alpha0_hat, ctrl.alpha3_hat, ctrl.alpha4_hat, ctrl.E_hat = z0, z1, a0, a3, a4, E
+    ctrl.update(0.0, ControllerInputs(q_d, q_d_dot, q_d_ddot, q, q_dot, T_d_hat, 0.0, 0.0), dt)
+
+    y_2 = q_dot - (q_d_dot - k_1 * (q - q_d))
+    h = abs(q_dot) / (T_c + (T_s - T_c) * math.exp(-(q_dot / q_dot_s) ** 2))
+    r = sigma_0 * h
+    decay = (1.0 - math.exp(-r * dt)) / r  # the integral of exp(-r s) over the step
+    expected = {
+        "z0_hat": z0 + (q_dot - y_2 / J - r * z0) * decay,
+        "z1_hat": z1 + (q_dot + y_2 * h / J - r * z1) * decay,
+        "alpha0_hat": a0 - dt * gamma_0 / J * y_2 * z0,
+        "alpha3_hat": a3 + dt * gamma_3 / J * y_2 * h * z1,
+        "alpha4_hat": a4 - dt * gamma_4 / J * y_2 * q_dot,
+        "E_hat": E - dt * rho * y_2 / J,
+    }
+    before = dict(zip(expected, (z0, z1, a0, a3, a4, E)))
+    adapts = {0: ("alpha4_hat",), ABFO: ("z0_hat", "z1_hat", "alpha0_hat", "alpha3_hat", "alpha4_hat")}.get(
+        mode, tuple(expected))
+    assert not ctrl.saturated
+    for name, value in expected.items():
+        got = getattr(ctrl, name)
+        if name in adapts:  # the change itself to 1e-9: a regressor from the wrong sample moves it by %
+            assert got - before[name] == pytest.approx(value - before[name], rel=1e-9, abs=0), name
+        else:
+            assert got == before[name], name

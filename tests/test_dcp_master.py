@@ -240,7 +240,9 @@ def test_serial_link_over_a_pty_with_corruption():
     os.close(slave_fd)
     master_link = SerialTransport(master_fd)
     rig = rig_description("127.0.0.1", 9)    # the address is unused on a serial link
-    slave = EchoRig(rig, slave_link, watchdog_steps=50).start()
+    # the watchdog at 1 s: what it checks below is that the corruption did not cut the commands
+    # off, not this process's scheduling (at 50 ms it tripped once on a loaded machine)
+    slave = EchoRig(rig, slave_link, watchdog_steps=1000).start()
     master = DcpMaster(None, None, rig, transport=master_link)
     try:
         master.start_up()

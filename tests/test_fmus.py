@@ -619,23 +619,38 @@ _FMPY_ONLY_SCRIPT = textwrap.dedent("""
 """)
 
 
-@pytest.fixture(scope="session")
-def fmpy_only_python(request, tmp_path_factory) -> Path:
-    """A virtual environment with only fmpy and numpy (cached across sessions)."""
-    import fmpy
+def _distributions(names):
+    """The installed distributions of ``names`` and everything they require (markers evaluated)."""
+    from importlib.metadata import distribution
 
-    cache = getattr(request.config, "cache", None)  # None with -p no:cacheprovider
-    folder = Path(cache.mkdir("fmpy-numpy-venv")) if cache is not None else tmp_path_factory.mktemp("venv")
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    found, todo = {}, list(names)
+    while todo:
+        name = canonicalize_name(todo.pop())
+        if name not in found:
+            found[name] = dist = distribution(name)
+            todo += [r.name for r in map(Requirement, dist.requires or [])
+                     if r.marker is None or r.marker.evaluate({"extra": ""})]
+    return list(found.values())
+
+
+@pytest.fixture(scope="session")
+def fmpy_only_python(tmp_path_factory) -> Path:
+    """A virtual environment with only fmpy and numpy (and what fmpy requires): this
+    environment's installed copies, linked into a new venv's site-packages, so no network,
+    no cache from an earlier session, and the same versions as here."""
+    folder = tmp_path_factory.mktemp("fmpy-numpy-venv")
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(folder)], check=True, timeout=300)
     python = folder / "bin" / "python"
-    marker = folder / "ready.json"
-    want = {"fmpy": fmpy.__version__, "python": sys.version.split()[0]}
-    if not (marker.exists() and json.loads(marker.read_text()) == want and python.exists()):
-        shutil.rmtree(folder, ignore_errors=True)
-        subprocess.run([sys.executable, "-m", "venv", str(folder)], check=True, timeout=300)
-        pip = subprocess.run([str(python), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
-                              f"fmpy=={fmpy.__version__}", "numpy"], capture_output=True, text=True, timeout=900)
-        assert pip.returncode == 0, f"could not install fmpy and numpy into {folder}:\n{pip.stderr}"
-        marker.write_text(json.dumps(want))
+    site = Path(subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+                               capture_output=True, text=True, check=True, timeout=60).stdout.strip())
+    for dist in _distributions(["fmpy", "numpy"]):
+        base = Path(dist.locate_file(""))
+        for top in {Path(f).parts[0] for f in dist.files or [] if not str(f).startswith("..")} - {"__pycache__"}:
+            if not (site / top).exists():
+                (site / top).symlink_to(base / top)
     return python
 
 

@@ -7,6 +7,7 @@ rig survives, that the rig's own log ends with the safe command (0 V, amplifier 
 """
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import select
@@ -23,20 +24,16 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_RIGS = itertools.count()  # names the rigs' logs
 
 
 class Rig:
-    """`cosim rig` as a separate process, ready once it printed where it listens."""
+    """`cosim rig` as a separate process, ready once it printed where it listens (by default
+    on a port the system chose: no port is picked here and then taken by someone else)."""
 
     def __init__(self, tmp: Path, *args: str, listen: str | None = None):
-        self.log = tmp / f"rig_{free_port()}.csv"
-        self.listen = listen or f"udp://127.0.0.1:{free_port()}"
+        self.log = tmp / f"rig_{next(_RIGS)}.csv"
+        self.listen = listen or "udp://127.0.0.1:0"
         self.proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "rig", "--listen", self.listen,
                                       "--log", str(self.log), "--once", *args], env=ENV, cwd=ROOT,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -96,9 +93,14 @@ def measured_rms(result, t0: float) -> float:
 
 
 def ends_safe(rig: Rig) -> bool:
-    """The rig's own record: the last command in force was 0 V with the amplifier off."""
+    """The rig's own record: the last command the master put in force (the last row of a
+    tick, sent = 1) was 0 V with the amplifier off, and the rig's own safe state (its last
+    row) too. The first half is the master's safe command: the rig goes safe on STC_stop by
+    itself, so its last row alone would pass whatever the master sent."""
     rows = rig.records()
-    return rows["dac_code"][-1] == 0 and rows["enable"][-1] == 0 and rows["torque"][-1] == 0.0
+    ticks = rows[rows["sent"] == 1]
+    master_safe = ticks["dac_code"][-1] == 0 and ticks["enable"][-1] == 0
+    return bool(master_safe and rows["dac_code"][-1] == 0 and rows["enable"][-1] == 0 and rows["torque"][-1] == 0.0)
 
 
 def one_line(stderr: str, must: str) -> None:
@@ -334,6 +336,9 @@ def test_signals_during_a_run(system, rig_factory, tmp_path, sig, status):
 
 
 def test_no_rig_at_the_address_is_bad_input(system, tmp_path):
-    r = hil(system, f"udp://127.0.0.1:{free_port()}", tmp_path / "none.csv", "--stop-time", 1, timeout=60)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:  # held: no rig can take the port meanwhile
+        silent.bind(("127.0.0.1", 0))
+        r = hil(system, f"udp://127.0.0.1:{silent.getsockname()[1]}", tmp_path / "none.csv", "--stop-time", 1,
+                timeout=60)
     assert r.returncode == 2
     one_line(r.stderr, "no DCP rig answers")

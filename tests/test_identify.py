@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
+import socket
 
 import numpy as np
 import pytest
@@ -31,7 +31,6 @@ from orchestrator.identify.static import HoldPoints, fit_static, static_map
 from orchestrator.study.experiment import metrics, run_values
 from orchestrator.study.runner import run_closed_loop
 
-ROOT = Path(__file__).resolve().parent.parent
 S2 = {"plant.friction_scale": 1.4}
 #: a shorter experiment (about 50 s instead of 89 s) for the tests whose point is not accuracy
 FAST = {"experiment.n_speeds": 8, "experiment.window_time": 0.6,
@@ -42,19 +41,6 @@ def true_friction(scenario: str = "S2") -> dict[str, float]:
     """The plant's true friction: the oracle's nominal model of the scenario."""
     values = run_values(scenario, "R1", "oracle")
     return {k: values[f"controller.{k}"] for k in PARAMETERS}
-
-
-@pytest.fixture(scope="module")
-def system(tmp_path_factory) -> Path:
-    shipped = ROOT / "systems" / "ballscrew.ssp"
-    if shipped.exists():
-        return shipped
-    from fmus.build import build_all
-    from orchestrator.study.systems import build_system
-
-    out = tmp_path_factory.mktemp("identify_system")
-    build_all(out / "dist")
-    return build_system(out / "dist", out / "ballscrew.ssp")
 
 
 @pytest.fixture(scope="module")
@@ -339,6 +325,26 @@ def test_static_fit_recovers_a_known_map_from_noisy_points():
     assert 0.3 < fit.chi2_reduced < 3.0
 
 
+def test_the_uncertainty_of_each_parameter_matches_the_bootstrap_spread_of_the_same_fit():
+    # the fit's unknowns are (T_c, T_s - T_c, q_dot_s, sigma_2); T_s is derived, so its
+    # Jacobian standard deviation carries var(T_c) + var(dT) + 2 cov(T_c, dT). The reference:
+    # the spread of 400 refits to redrawn points (seeded). Both estimate the same spread; with
+    # 400 draws a standard deviation is known to about 4 %, so 20 % is 5 of those (measured:
+    # ratios 1.00-1.15). Leaving out the covariance term makes T_s's 1.5x too large here.
+    rng = np.random.default_rng(1)
+    true = dict(T_c=0.09, T_s=0.12, q_dot_s=0.04, sigma_2=0.02)
+    speeds = np.geomspace(0.004, 1.0, 12)
+    v_ref = np.ravel(np.column_stack([speeds, -speeds]))
+    se = np.full(v_ref.size, 2e-4)
+    T = static_map(v_ref, **true) + se * rng.standard_normal(v_ref.size)
+    fit = fit_static(HoldPoints(v_ref, v_ref.copy(), T, se), seed=3, bootstrap=400)
+    for i, k in enumerate(("T_c", "T_s", "q_dot_s", "sigma_2")):
+        assert fit.std_jacobian[k] == pytest.approx(fit.std_bootstrap[k], rel=0.2), k
+        assert fit.cov[i, i] == pytest.approx(fit.std_bootstrap[k] ** 2, rel=1e-9), k
+    lo, hi = fit.ci95["T_s"]  # T_s is close to normal here: the 95 % interval is about +-1.96 std
+    assert hi - lo == pytest.approx(2 * 1.96 * fit.std_bootstrap["T_s"], rel=0.2)
+
+
 # -- the command line's side --------------------------------------------------------------------
 
 def test_command_line_options_and_entry_point(system, tmp_path, capsys):
@@ -350,9 +356,11 @@ def test_command_line_options_and_entry_point(system, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert all(k in printed for k in PARAMETERS) and "report.md" in printed
     assert set(json.loads((tmp_path / "parameters.json").read_text())) == set(PARAMETERS)
-    args.rig = "udp://127.0.0.1:9"  # no rig there: the adapter says so in one line (exit status 2)
-    with pytest.raises(UsageError, match="no DCP rig answers at udp://127.0.0.1:9"):
-        main_identify(args)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:  # held, never answers: no rig there
+        silent.bind(("127.0.0.1", 0))
+        args.rig = f"udp://127.0.0.1:{silent.getsockname()[1]}"  # the adapter says so in one line (exit status 2)
+        with pytest.raises(UsageError, match=f"no DCP rig answers at {args.rig}"):
+            main_identify(args)
 
 
 def test_the_inertia_assumed_is_the_controllers_unless_set(system):

@@ -117,3 +117,95 @@ def test_a_run_that_starts_later_keeps_one_clock():
     jumps = np.flatnonzero(np.diff(result["plant.T_d"]))
     assert len(jumps) == 1 and result["time"][jumps[0] + 1] == pytest.approx(1.5, abs=1e-12)
     assert result["plant.T_d"][-1] == 0.05
+
+
+# -- what is recorded, against a loop stepped by hand ---------------------------------------------
+class _Source(Model):
+    """y = s with s' = cos(3 t): a state output (no direct feedthrough)."""
+
+    identifier = "Source"
+    description = "y = s, s' = cos(3 t)"
+    Params = Params
+    outputs = (Output("y", "1", "state"),)
+
+    def _reset(self):
+        self.s = 0.0
+
+    def _output(self, t, u):
+        return self.Outputs(self.s)
+
+    def _update(self, t, u, dt):
+        self.s += dt * math.cos(3.0 * t)
+
+
+class _Gain(Model):
+    """y = 2 x (connected), w = x^2 + s (recorded only), both direct feedthrough; s' = x."""
+
+    identifier = "Gain"
+    description = "y = 2 x, w = x^2 + s, s' = x"
+    Params = Params
+    inputs = (Input("x", "1", "in"),)
+    outputs = (Output("y", "1", "2 x", depends_on=("x",)), Output("w", "1", "x^2 + s", depends_on=("x",)),
+               Output("s", "1", "state"))
+
+    def _reset(self):
+        self.s = 0.0
+
+    def _output(self, t, u):
+        return self.Outputs(2.0 * u[0], u[0] ** 2 + self.s, self.s)
+
+    def _update(self, t, u, dt):
+        self.s += dt * u[0]
+
+
+_CHAIN = ["source.y -> gain.x", "gain.y -> sink.x"]  # two direct-feedthrough components in a row
+_RECORDED = ["source.y", "gain.y", "gain.w", "gain.s", "sink.y", "sink.w", "sink.s"]
+
+
+def _hand_stepped_chain(start: float, h: float, n: int, jacobi: bool) -> np.ndarray:
+    """The rows (time first, then _RECORDED) of source -> gain -> sink, stepped by hand.
+
+    Gauss-Seidel: each output from the inputs of the same instant. Jacobi: every output
+    sampled with the inputs of the previous instant (start values 0 at the first), the
+    inputs then set from those samples, and the step taken with them. The last row, at
+    start + n h, is exchanged and recorded without a step."""
+    s_src = s_gain = s_sink = 0.0
+    x_gain = x_sink = 0.0  # the inputs' start values
+    rows = []
+    for k in range(n + 1):
+        t = start + k * h
+        y_src = s_src
+        if not jacobi:
+            x_gain = y_src
+        y_gain, w_gain = 2.0 * x_gain, x_gain ** 2 + s_gain
+        if not jacobi:
+            x_sink = y_gain
+        y_sink, w_sink = 2.0 * x_sink, x_sink ** 2 + s_sink
+        rows.append((t, y_src, y_gain, w_gain, s_gain, y_sink, w_sink, s_sink))
+        if jacobi:
+            x_gain, x_sink = y_src, y_gain
+        if k < n:
+            s_src += h * math.cos(3.0 * t)
+            s_gain += h * x_gain
+            s_sink += h * x_sink
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_recorded_rows_are_those_of_a_hand_stepped_loop(algorithm):
+    # Gauss-Seidel records a direct-feedthrough output computed from the same step's inputs
+    # (also one that is recorded but drives nothing, gain.w); Jacobi records the outputs it
+    # sampled before any input changed. The components are listed downstream first, so that
+    # reading them in the system's order would be wrong; the run starts at 0.5 s, and the last
+    # row is at 0.5 + 40 h.
+    start, h, n = 0.5, 0.01, 40
+    comps = [ModelComponent("sink", _Gain), ModelComponent("gain", _Gain), ModelComponent("source", _Source)]
+    master = Master(comps, [Connection.parse(c) for c in _CHAIN], h, algorithm)
+    master.initialize(start, start + n * h)
+    result, stats = master.run(start, start + n * h, _RECORDED)
+    expected = _hand_stepped_chain(start, h, n, jacobi=algorithm == "jacobi")
+    assert stats.steps == n and len(result) == n + 1
+    np.testing.assert_allclose(result["time"], expected[:, 0], rtol=0, atol=1e-12)
+    for j, name in enumerate(_RECORDED, start=1):
+        np.testing.assert_allclose(result[name], expected[:, j], rtol=0, atol=1e-12, err_msg=name)
+    assert result["time"][-1] == pytest.approx(start + n * h, abs=1e-12)

@@ -1,10 +1,12 @@
 """cosim sweep: studies on local processes and on a Dask cluster, failures, resume, Ctrl-C."""
 from __future__ import annotations
 
+import collections
 import csv
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -122,10 +124,31 @@ def test_study_file_and_bad_input(system, tmp_path):
                        timeout=120)
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "t" / "study.json").read_text())["study"]["levels"]["plant.dac_bits"] is True
-    for args, message in ((["--vary", "plant.x=2:1"], "LOW < HIGH"), (["--mode", "XY", "--vary", "plant.J=0.2:0.3"],
-                                                                       "--mode 'XY'"),
-                          (["--vary", "plant.J=0.2:0.3", "--executor", "dask://127.0.0.1:9"], "no Dask scheduler")):
-        r = subprocess.run([sys.executable, "-m", "orchestrator", "sweep", str(system), *args, "--out",
-                            str(tmp_path / "bad")], env=ENV, cwd=ROOT, capture_output=True, text=True, timeout=120)
-        lines = r.stderr.strip().splitlines()
-        assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr
+    with socket.socket() as nobody:  # bound, never listening (held: no scheduler can take the port meanwhile)
+        nobody.bind(("127.0.0.1", 0))
+        no_scheduler = f"dask://127.0.0.1:{nobody.getsockname()[1]}"
+        for args, message in ((["--vary", "plant.x=2:1"], "LOW < HIGH"),
+                              (["--mode", "XY", "--vary", "plant.J=0.2:0.3"], "--mode 'XY'"),
+                              (["--vary", "plant.J=0.2:0.3", "--executor", no_scheduler], "no Dask scheduler")):
+            r = subprocess.run([sys.executable, "-m", "orchestrator", "sweep", str(system), *args, "--out",
+                                str(tmp_path / "bad")], env=ENV, cwd=ROOT, capture_output=True, text=True,
+                               timeout=120)
+            lines = r.stderr.strip().splitlines()
+            assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr
+
+
+@pytest.mark.parametrize("samples", [3, 30])
+def test_a_latin_hypercube_gives_every_level_equally_often_and_every_stratum_once(samples):
+    # the design's definition, counted: with n samples each of the n equal strata of a range
+    # holds exactly one sample, and each of the k levels of a discrete factor (n a multiple
+    # of k) appears n / k times, the lowest and the highest as often as the middle one
+    study = Study(system="unused.ssp", vary={"plant.dac_bits": [10.0, 12.0, 14.0], "plant.friction_scale": [0.8, 1.4],
+                                             "plant.J_load": [0.0, 0.05, 0.1]},
+                  levels={"plant.dac_bits": True, "plant.J_load": True}, samples=samples, seed=11)
+    table = study.samples_table()
+    assert len(table) == samples
+    for name in ("plant.dac_bits", "plant.J_load"):
+        counts = collections.Counter(row[name] for row in table)
+        assert sorted(counts) == study.vary[name] and set(counts.values()) == {samples // 3}, (name, counts)
+    strata = sorted(int((row["plant.friction_scale"] - 0.8) / 0.6 * samples) for row in table)
+    assert strata == list(range(samples))

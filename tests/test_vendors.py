@@ -248,7 +248,7 @@ def test_labjack_reads_once_per_sample_and_writes_once_per_command(ljm):
     assert [s.rig_time_ns for s in samples] == [k * P_NS for k in range(6)]
     assert all(s.status == RigStatus.AMPLIFIER_ENABLED for s in samples[1:])
     arrivals = [s.arrival_ns for s in samples]
-    assert arrivals == sorted(arrivals) and all(a <= time.monotonic_ns() for a in arrivals)
+    assert arrivals == sorted(arrivals) and all(a <= ljm.clock.now_ns() for a in arrivals)  # on the backend's clock
 
 
 def test_labjack_a_negative_count_is_the_registers_32_bit_pattern(ljm):
