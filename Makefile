@@ -1,5 +1,7 @@
-# make run     set up the virtual environment and run the main job
-# make test    set up the virtual environment and run the test suite
+# make run        set up the virtual environment and run the main job
+# make test       set up the virtual environment and run the whole test suite (what CI and the README run)
+# make test-fast  the same without the benchmark claims and the soak tests (markers; docs/testing.md)
+#                 SEED=N with either: the tests in pytest-randomly's order N, else in the order written
 # make bench   measure on this machine: table on stdout, bench/results.json
 # make mutate  mutation testing of fmus/models, the master and the HIL adapter (mutmut; ~30 min on 2 cores),
 #              report in results/mutate (bench/MUTATION.md: selection, scores, triage)
@@ -9,7 +11,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench mutate setup clean
+.PHONY: run test test-fast bench mutate setup clean
 
 setup: $(STAMP)
 
@@ -25,10 +27,21 @@ run: $(STAMP)
 	$(BIN)/cosim compare --out results/compare
 
 # one pytest worker per core (pytest-xdist); a file's tests stay on one worker, so a module's
-# fixtures (the 40 s benchmark runs, the FMU builds) are computed once
+# fixtures (the 40 s benchmark runs, the FMU builds) are computed once; the files with the
+# longest tests go first (tests/conftest.py), not xdist's reorder by number of tests
+PYTEST = $(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder
+ORDER = $(if $(SEED),--randomly-seed=$(SEED),-p no:randomly)
+FAST = -m "not benchmark and not soak"
+
 test: $(STAMP)
 	$(BIN)/cosim build
-	$(BIN)/python -m pytest -q -n auto --dist loadfile
+	@echo "test order: $(if $(SEED),pytest-randomly seed $(SEED) (make test SEED=$(SEED) repeats it),as written)"
+	$(PYTEST) $(ORDER)
+
+test-fast: $(STAMP)
+	$(BIN)/cosim build
+	@echo "test order: $(if $(SEED),pytest-randomly seed $(SEED) (make test-fast SEED=$(SEED) repeats it),as written)"
+	$(PYTEST) $(ORDER) $(FAST)
 
 bench: $(STAMP)
 	$(BIN)/cosim build

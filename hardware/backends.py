@@ -119,22 +119,29 @@ class DcpBackend(RigBackend):
         a few periods at most for a sample in which the rig reports its amplifier off."""
         if self.master is None:
             return
+        command_for = (self._last_sample or 0) & 0xFFFFFFFF
         for _ in range(3):  # a datagram can be lost: say it more than once
             try:
-                self.master.send_inputs((0, 0, (self._last_sample or 0) & 0xFFFFFFFF))
+                self.master.send_inputs((0, 0, command_for))
             except Exception as exc:  # noqa: BLE001 - the safe state must not raise
                 log.warning("rig %s: sending the safe command failed: %s", self.url, exc)
                 return
-        self._confirm_safe(max(5 * self.period, 0.01))
+        self._confirm_safe(command_for, max(20 * self.period, 0.1))
 
-    def _confirm_safe(self, timeout: float) -> None:
-        """Read samples until one shows the amplifier off (its tick had the safe command in
-        force, so the rig's own record shows it too); a rig that no longer answers is left to
-        its watchdog. Never raises."""
+    def _confirm_safe(self, command_for: int, timeout: float) -> None:
+        """Read samples until one had the safe command in force (applied_for its
+        command_for, the amplifier off), so the rig's own record shows it too; a rig that
+        no longer answers is left to its watchdog. Never raises."""
         deadline = time.monotonic() + timeout
         try:
-            while (left := deadline - time.monotonic()) > 0:
-                if not self.read(left).status & RigStatus.AMPLIFIER_ENABLED:
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:  # what arrived is still read (this process may have been held up)
+                    self.master.poll()
+                    if not self.pending():
+                        break
+                s = self.read(max(left, 0.0))
+                if s.applied_for == command_for and not s.status & RigStatus.AMPLIFIER_ENABLED:
                     return
         except Exception:  # noqa: BLE001 - the safe state must not raise (a timeout: see below)
             pass

@@ -50,6 +50,20 @@ def system(tmp_path_factory) -> Path:
     return build_system(out / "dist", out / "ballscrew.ssp")
 
 
+def pytest_collection_modifyitems(config, items):
+    """The files with the longest tests first: those with benchmark tests, then those with
+    soak tests, then the rest as collected (as written, or as pytest-randomly shuffled them;
+    a stable sort). Under ``--dist loadfile --no-loadscope-reorder`` (make test) pytest-xdist
+    hands the workers whole files in this order, so the long ones start at once on both
+    cores and the short ones fill in at the end (xdist's own reorder, by number of tests,
+    put the benchmark's few long tests last: one core then ran them alone)."""
+    weight = {}
+    for item in items:
+        w = 0 if item.get_closest_marker("benchmark") else 1 if item.get_closest_marker("soak") else 2
+        weight[item.path] = min(weight.get(item.path, 2), w)
+    items.sort(key=lambda item: weight[item.path])
+
+
 def pytest_sessionstart(session):
     global _session
     _session = session

@@ -12,6 +12,8 @@ import pytest
 from benchmark_runs import SCENARIOS, check_estimates_stay_inside_their_ranges, check_oracle_is_the_floor, run
 from benchmark_runs import table as runs_table
 
+pytestmark = pytest.mark.benchmark  # make test-fast leaves these out
+
 
 @pytest.fixture(scope="module")
 def table():

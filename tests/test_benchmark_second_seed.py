@@ -4,6 +4,8 @@ import pytest
 
 from benchmark_runs import rms
 
+pytestmark = pytest.mark.benchmark  # make test-fast leaves these out
+
 
 @pytest.mark.parametrize("reference, scenario", [("R1", "S1"), ("R1", "S4"), ("R3", "S1"), ("R2", "S2")])
 def test_a_second_seed_of_the_network_keeps_the_claims(reference, scenario):

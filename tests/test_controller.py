@@ -163,6 +163,7 @@ def test_nominal_ideal_sensing_converges_with_bounded_estimates():
     assert late < 0.01 * early
 
 
+@pytest.mark.soak
 def test_drift_300_s_keeps_everything_bounded():
     # S3's lubrication change as a slow drift: T_c, T_s rise 30 % (60 s time constant),
     # sigma_2 doubled; ABFORO with its reconstructed-error estimator, 40000 counts/rev

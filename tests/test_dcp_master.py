@@ -90,8 +90,11 @@ def exchange(master: DcpMaster, n: int, start: int = 0) -> list[tuple[int, dict]
 
 
 def drain(master: DcpMaster) -> None:
+    """Read every sample that has arrived: queued in the master, or still in its socket."""
+    master.poll()
     while master.pending_outputs:
         master.receive_outputs()
+        master.poll()
 
 
 def test_full_sequence_and_1000_exchanges_at_1khz(make_pair):
@@ -163,6 +166,7 @@ def test_a_dead_slave_process_gives_dcp_timeout(make_pair):
     slave, master = make_pair(timeout=0.25)
     master.start_up()
     slave.close()
+    time.sleep(0.05)  # its last datagrams reach the socket (the machine may be loaded)
     drain(master)
     t0 = time.monotonic()
     with pytest.raises(DcpTimeout):

@@ -299,9 +299,10 @@ def _check_covariances(ekf: DecoupledEKF, where: str) -> None:
 
 
 @pytest.mark.parametrize("label, changes, n", [
-    ("defaults", {}, 100_000),
+    pytest.param("defaults", {}, 100_000, marks=pytest.mark.soak),
     # R tiny and Q at its floor drive K toward singularity: the floor q must hold it
-    ("tiny R, Q at floor", {"R": 1e-12, "Q": 1e-11, "Q_anneal": 1.0}, 100_000),
+    pytest.param("tiny R, Q at floor", {"R": 1e-12, "Q": 1e-11, "Q_anneal": 1.0}, 100_000, marks=pytest.mark.soak),
+    ("defaults", {}, 10_000),
     ("global EKF", {"decoupled": 0}, 10_000),
 ])
 def test_covariances_stay_symmetric_positive_definite(label, changes, n):

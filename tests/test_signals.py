@@ -170,6 +170,7 @@ def test_compare_out_must_be_a_writable_folder(system, tmp_path):
 
 
 # -- 7: memory does not grow with the run ---------------------------------------------------------
+@pytest.mark.soak
 def test_memory_does_not_grow_with_the_span(system, tmp_path):
     peaks = []
     for span in (5, 40):

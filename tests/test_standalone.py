@@ -161,6 +161,7 @@ def test_c_master_with_no_environment_runs_the_closed_loop_like_the_master(stand
     assert np.abs(expected[:, 1 + RECORD.index("estimator.T_d_hat")]).max() > 0  # the network did run
 
 
+@pytest.mark.soak
 def test_c_master_exits_0_every_time(standalone, c_master, tmp_path):
     """Also a check of the exit path: pythonfmu's library can abort at exit (tests/conftest.py)."""
     start = by_component(run_values("S1", "R1", "ABFORO"))
