@@ -1,7 +1,8 @@
 # make run        set up the virtual environment and run the main job
 # make test       set up the virtual environment and run the whole test suite (what CI and the README run)
 # make test-fast  the same without the benchmark claims and the soak tests (markers; docs/testing.md)
-#                 SEED=N with either: the tests in pytest-randomly's order N, else in the order written
+#                 SEED=N with either: the tests in pytest-randomly's order N, else in the order written;
+#                 ARGS="..." more pytest options (e.g. ARGS=--durations=30)
 # make bench   measure on this machine: table on stdout, bench/results.json
 # make mutate  mutation testing of fmus/models, the master and the HIL adapter (mutmut; ~30 min on 2 cores),
 #              report in results/mutate (bench/MUTATION.md: selection, scores, triage)
@@ -36,12 +37,12 @@ FAST = -m "not benchmark and not soak"
 test: $(STAMP)
 	$(BIN)/cosim build
 	@echo "test order: $(if $(SEED),pytest-randomly seed $(SEED) (make test SEED=$(SEED) repeats it),as written)"
-	$(PYTEST) $(ORDER)
+	$(PYTEST) $(ORDER) $(ARGS)
 
 test-fast: $(STAMP)
 	$(BIN)/cosim build
 	@echo "test order: $(if $(SEED),pytest-randomly seed $(SEED) (make test-fast SEED=$(SEED) repeats it),as written)"
-	$(PYTEST) $(ORDER) $(FAST)
+	$(PYTEST) $(ORDER) $(FAST) $(ARGS)
 
 bench: $(STAMP)
 	$(BIN)/cosim build

@@ -32,6 +32,7 @@ class Bug:
     new: str
     tests: tuple[str, ...]
     what: str
+    marks: str = ""  # a -m expression for the tests (e.g. "not soak")
 
 
 BUGS = [
@@ -63,6 +64,40 @@ BUGS = [
     Bug("bristle-sign", "fmus/models/plant.py",
         "z_new, z_bar = f.z_step(z, v_mid, h)", "z_new, z_bar = f.z_step(z, -v_mid, h)",
         ("tests/test_plant.py",), "LuGre bristle update on the wrong velocity (sign)"),
+    # issue 25's blind spots: each caught by the module's own test file (not only far away)
+    Bug("gs-record", "orchestrator/cosim/schedule.py",
+        "ready = max((avail[comp, i] + 1 for i", "ready = max((avail[comp, i] for i",
+        ("tests/test_master.py",), "Gauss-Seidel records a feedthrough output before its inputs are set"),
+    Bug("jacobi-record", "orchestrator/cosim/schedule.py",
+        "            phase = 0\n", "            phase = final\n",
+        ("tests/test_master.py",), "Jacobi records outputs after the exchange (new, not sampled)"),
+    Bug("last-row-time", "orchestrator/cosim/master.py",
+        't = clock["t"] = start_time + n * h', 't = clock["t"] = start_time + (n - 1) * h',
+        ("tests/test_master.py",), "the last recorded row stamped one step early"),
+    Bug("lhs-levels", "orchestrator/study/sweep.py",
+        "v[min(int(x * len(v)), len(v) - 1)]", "v[min(round(x * (len(v) - 1)), len(v) - 1)]",
+        ("tests/test_sweep.py::test_a_latin_hypercube_gives_every_level_equally_often_and_every_stratum_once",),
+        "a discrete factor's levels drawn unevenly (end levels half as often)"),
+    Bug("short-window", "orchestrator/study/experiment.py",
+        "return (min(WINDOW[0], stop_time / 2), stop_time)", "return (WINDOW[0], stop_time)",
+        ("tests/test_experiment.py",), "the metrics window of a run shorter than 40 s"),
+    Bug("T_s-std", "orchestrator/identify/static.py",
+        "to_values[1, 0] = 1.0", "to_values[1, 0] = 0.0",
+        ("tests/test_identify.py::test_the_uncertainty_of_each_parameter_matches_the_bootstrap_spread_of_the_same_fit",
+         "tests/test_identify.py::test_static_fit_recovers_a_known_map_from_noisy_points"),
+        "the derived T_s's uncertainty without var(T_c) and the covariance"),
+    Bug("regressor-sample", "fmus/models/controller.py",
+        '"alpha0_hat": -(p.gamma_0 / J) * y_2 * self.z0_hat,', '"alpha0_hat": -(p.gamma_0 / J) * y_2 * law.z0_next,',
+        ("tests/test_controller.py",), "alpha0_hat's law with the regressor of the next sample", "not soak"),
+    Bug("lost-skipped", "hardware/adapter.py",
+        "lost = 0 if lost >= 0x80000000 else lost - skipped", "lost = 0 if lost >= 0x80000000 else lost",
+        ("tests/test_adapter.py",), "samples skipped by the hold policy counted as lost too"),
+    Bug("watchdog-unit", "hardware/hil.py",
+        "watchdog_steps=max(1, round(watchdog / period))", "watchdog_steps=max(1, round(watchdog * 1e3 / period))",
+        ("tests/test_virtual_rig.py",), "the rig's --watchdog taken as milliseconds"),
+    Bug("safe-enable", "hardware/backends.py",
+        "self.master.send_inputs((0, 0, command_for))", "self.master.send_inputs((0, 1, command_for))",
+        ("tests/test_backends.py",), "the DCP safe command leaves the amplifier enabled"),
 ]
 
 
@@ -75,11 +110,12 @@ def scratch_copy(dest: Path) -> None:
             shutil.copy2(src, dest / rel)
 
 
-def run_tests(copy: Path, tests: tuple[str, ...]) -> tuple[bool, list[str], float]:
+def run_tests(copy: Path, tests: tuple[str, ...], marks: str = "") -> tuple[bool, list[str], float]:
     """(passed, failed test ids, seconds) of the tests in the copy."""
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
-                        "-o", "addopts=", "-rf", *tests], cwd=copy, capture_output=True, text=True, timeout=1800)
+                        "-p", "no:randomly", "-o", "addopts=", "-rf", *(["-m", marks] if marks else []), *tests],
+                       cwd=copy, capture_output=True, text=True, timeout=1800)
     failed = re.findall(r"^FAILED (\S+)", r.stdout, flags=re.M)
     return r.returncode == 0, failed, time.monotonic() - t0
 
@@ -94,7 +130,7 @@ def audit(bugs: list[Bug], copy: Path) -> list[dict]:
                              f"update BUGS to the current code")
         target.write_text(original.replace(bug.old, bug.new))
         try:
-            passed, failed, seconds = run_tests(copy, bug.tests)
+            passed, failed, seconds = run_tests(copy, bug.tests, bug.marks)
         finally:
             target.write_text(original)
         rows.append({"bug": bug.name, "what": bug.what, "where": bug.path, "caught": not passed,

@@ -100,7 +100,8 @@ def one_run(system: Path, work: Path, late: bool) -> dict:
                "cycle_max_ms": timing.get("cycle_ms", nan)["max"],
                "lateness_p99_ms": timing.get("lateness_ms", nan)["p99"],
                "lateness_max_ms": timing.get("lateness_ms", nan)["max"],
-               "fifo_granted": "SCHED_FIFO refused" not in r.stderr}
+               "fifo_granted": "SCHED_FIFO refused" not in r.stderr,
+               "message": (r.stderr.strip().splitlines() or [""])[-1] if r.returncode else ""}
     if not late:
         s = subprocess.run([*COSIM, "shadow", str(out), "--system", str(system), "--out", str(work / "shadow")],
                            env=ENV, cwd=ROOT, capture_output=True, text=True, timeout=300)
@@ -154,6 +155,8 @@ def table(results: dict) -> str:
     for label, kind, key in rows:
         lines.append(f"{label:44s}" + "".join(f"{spread(r[kind][i][key] for i in range(len(r[kind]))):>27s}"
                                               for r in results.values()))
+    lines.append(f"{'clean runs that failed (of each condition)':44s}"
+                 + "".join(f"{sum(c['status'] != 0 for c in r['clean']):>27d}" for r in results.values()))
     lines.append(f"{'load average (1 min) during the runs':44s}"
                  + "".join(f"{spread(r['load_average']):>27s}" for r in results.values()))
     clean = [c for r in results.values() for c in r["clean"]]
@@ -162,7 +165,8 @@ def table(results: dict) -> str:
     lines.append("correlation of the residual ratio with, over all clean runs:")
     for key in ("misses", "streak", "lost", "cycle_p99_ms", "cycle_max_ms", "lateness_p99_ms", "lateness_max_ms"):
         x = np.array([c[key] for c in clean], dtype=float)
-        rho = float(np.corrcoef(ratio, x)[0, 1]) if np.std(x) > 0 and np.std(ratio) > 0 else float("nan")
+        ok = np.isfinite(x)  # a run that failed wrote no timing file
+        rho = float(np.corrcoef(ratio[ok], x[ok])[0, 1]) if np.std(x[ok]) > 0 and np.std(ratio) > 0 else float("nan")
         lines.append(f"  {key:18s} {rho:+.2f}")
     return "\n".join(lines)
 

@@ -114,7 +114,9 @@ def test_hil_over_udp_tracks_like_the_simulation(system, rig_factory, tmp_path):
     # simulated run of the same scenario (S1, R1, ABFO, in process): within 2x (measured 1.0x)
     from orchestrator.study.runner import run_closed_loop
 
-    rig = rig_factory()
+    # the rig's watchdog at 0.5 s: on a machine at load average 13 one of 20 runs stopped at
+    # 0.8 s (host stalls reached 40 ms; bench/hil_bounds.py); tracking is what this test checks
+    rig = rig_factory("--watchdog", "0.5")
     out = tmp_path / "hil.csv"
     r = hil(system, rig.url, out, "--stop-time", 10)
     assert r.returncode == 0, r.stderr
@@ -133,9 +135,16 @@ def test_hil_over_udp_tracks_like_the_simulation(system, rig_factory, tmp_path):
     assert rig.proc.wait(10) == 0  # --once: the rig leaves after the master deregistered
     assert ends_safe(rig)
     # the shadow plant: the same commands through the plant FMU, open loop (the position
-    # residual integrates; the velocity residual is the first look: measured 5 % on a quiet
-    # machine, 21 % once in four full runs with the suite's other worker busy, cause not
-    # investigated; half the signal still fails a shadow that does not follow the rig)
+    # residual integrates; the velocity residual is the first look). Measured with
+    # bench/hil_bounds.py, 10 runs each, a machine shared at load average 11-20 on 2 cores:
+    # velocity residual / rig velocity 0.03-0.35 in the 9 completed runs without (0.78 in one
+    # that stopped at 0.8 s) and 0.07-0.40 (median 0.10) with a busy-loop process (5 % on a
+    # quiet machine, earlier). It follows the host's
+    # lateness (correlation 0.73 with the run's worst lateness, 0.25 with the miss count; no
+    # sample was lost): the rig puts a command in force when it arrives, the shadow from the
+    # sample it answers, so tens of ms of stall are torque at the wrong time. 0.5: 1.25x the
+    # worst of 19 completed runs, and half of what a shadow that does not follow the rig gives
+    # (1.0: the rig's velocity against a model at rest)
     shadow = subprocess.run([sys.executable, "-m", "orchestrator", "shadow", str(out), "--system", str(system),
                              "--out", str(tmp_path / "shadow")], env=ENV, cwd=ROOT, capture_output=True, text=True,
                             timeout=120)
@@ -247,12 +256,16 @@ def test_rig_killed_mid_run(system, rig_factory, tmp_path):
 
 def test_replies_later_than_the_deadline(system, rig_factory, tmp_path):
     # from 1 s every sample comes 2 ms late: every command misses its deadline; the run
-    # stops after 100 in a row, 0.1 s later (the machine's own jitter does not: with the
-    # suite's other worker busy, 10 in a row happened once before the fault, at 0.29 s;
-    # the abort policy, which stops at the first, is tested with a fake device in test_adapter.py)
+    # stops after 300 in a row, 0.3 s later. The machine's own jitter must not get there
+    # first: bench/hil_bounds.py, 10 clean 10 s runs each, machine shared at load average
+    # 11-20 on 2 cores: the longest streak of misses was 3-62 (median 49) without and 2-103
+    # (median 8) with a busy-loop process, and up to 71 in the second before the fault (a
+    # host stall, then the queued samples answered late one after the other); 300 is 3x the
+    # worst and still stops inside the 1.5 s below (the abort policy, which stops at the first
+    # miss, is tested with a fake device in test_adapter.py)
     rig = rig_factory("--fault", "delay=2ms@1")
     out = tmp_path / "late.csv"
-    r = hil(system, rig.url, out, "--stop-time", 5, "--set", "plant.max_misses=100")
+    r = hil(system, rig.url, out, "--stop-time", 5, "--set", "plant.max_misses=300")
     assert r.returncode == 1
     one_line(r.stderr, "deadline missed")
     result = read(out)
