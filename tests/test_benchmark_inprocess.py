@@ -12,7 +12,9 @@ import pytest
 from benchmark_runs import SCENARIOS, check_estimates_stay_inside_their_ranges, check_oracle_is_the_floor, run
 from benchmark_runs import table as runs_table
 
-pytestmark = pytest.mark.benchmark  # make test-fast leaves these out
+# make test-fast leaves these out; a table's runs are computed in its first test's set-up: at
+# load average 15 on 2 cores R2/R3's 24 runs took more than the suite's 600 s per test
+pytestmark = [pytest.mark.benchmark, pytest.mark.timeout(1800)]
 
 
 @pytest.fixture(scope="module")

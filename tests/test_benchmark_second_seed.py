@@ -4,7 +4,9 @@ import pytest
 
 from benchmark_runs import rms
 
-pytestmark = pytest.mark.benchmark  # make test-fast leaves these out
+# make test-fast leaves these out; a table's runs are computed in its first test's set-up: at
+# load average 15 on 2 cores R2/R3's 24 runs took more than the suite's 600 s per test
+pytestmark = [pytest.mark.benchmark, pytest.mark.timeout(1800)]
 
 
 @pytest.mark.parametrize("reference, scenario", [("R1", "S1"), ("R1", "S4"), ("R3", "S1"), ("R2", "S2")])
