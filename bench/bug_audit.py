@@ -35,6 +35,8 @@ class Bug:
     marks: str = ""  # a -m expression for the tests (e.g. "not soak")
 
 
+_HAND_STEPPED = "tests/test_master.py::test_recorded_rows_are_those_of_a_hand_stepped_loop"
+
 BUGS = [
     Bug("pacer", "orchestrator/cosim/realtime.py",
         "deadline = self.wall0 + (t - self.t0) / self.rtf", "deadline = self.wall0 + (t - self.t0) * self.rtf",
@@ -64,16 +66,16 @@ BUGS = [
     Bug("bristle-sign", "fmus/models/plant.py",
         "z_new, z_bar = f.z_step(z, v_mid, h)", "z_new, z_bar = f.z_step(z, -v_mid, h)",
         ("tests/test_plant.py",), "LuGre bristle update on the wrong velocity (sign)"),
-    # issue 25's blind spots: each caught by the module's own test file (not only far away)
+    # issue 25's blind spots: each caught by a test in the module's own test file (not only far away)
     Bug("gs-record", "orchestrator/cosim/schedule.py",
         "ready = max((avail[comp, i] + 1 for i", "ready = max((avail[comp, i] for i",
-        ("tests/test_master.py",), "Gauss-Seidel records a feedthrough output before its inputs are set"),
+        (_HAND_STEPPED,), "Gauss-Seidel records a feedthrough output before its inputs are set"),
     Bug("jacobi-record", "orchestrator/cosim/schedule.py",
         "            phase = 0\n", "            phase = final\n",
-        ("tests/test_master.py",), "Jacobi records outputs after the exchange (new, not sampled)"),
+        (_HAND_STEPPED,), "Jacobi records outputs after the exchange (new, not sampled)"),
     Bug("last-row-time", "orchestrator/cosim/master.py",
         't = clock["t"] = start_time + n * h', 't = clock["t"] = start_time + (n - 1) * h',
-        ("tests/test_master.py",), "the last recorded row stamped one step early"),
+        (_HAND_STEPPED,), "the last recorded row stamped one step early"),
     Bug("lhs-levels", "orchestrator/study/sweep.py",
         "v[min(int(x * len(v)), len(v) - 1)]", "v[min(round(x * (len(v) - 1)), len(v) - 1)]",
         ("tests/test_sweep.py::test_a_latin_hypercube_gives_every_level_equally_often_and_every_stratum_once",),
@@ -88,10 +90,12 @@ BUGS = [
         "the derived T_s's uncertainty without var(T_c) and the covariance"),
     Bug("regressor-sample", "fmus/models/controller.py",
         '"alpha0_hat": -(p.gamma_0 / J) * y_2 * self.z0_hat,', '"alpha0_hat": -(p.gamma_0 / J) * y_2 * law.z0_next,',
-        ("tests/test_controller.py",), "alpha0_hat's law with the regressor of the next sample", "not soak"),
+        ("tests/test_controller.py::test_one_step_of_every_law_against_a_hand_computation",),
+        "alpha0_hat's law with the regressor of the next sample"),
     Bug("lost-skipped", "hardware/adapter.py",
         "lost = 0 if lost >= 0x80000000 else lost - skipped", "lost = 0 if lost >= 0x80000000 else lost",
-        ("tests/test_adapter.py",), "samples skipped by the hold policy counted as lost too"),
+        ("tests/test_adapter.py::test_lost_and_skipped_samples_are_counted_as_the_device_dropped_them",),
+        "samples skipped by the hold policy counted as lost too"),
     Bug("watchdog-unit", "hardware/hil.py",
         "watchdog_steps=max(1, round(watchdog / period))", "watchdog_steps=max(1, round(watchdog * 1e3 / period))",
         ("tests/test_virtual_rig.py",), "the rig's --watchdog taken as milliseconds"),

@@ -31,6 +31,7 @@ from __future__ import annotations
 import atexit
 import logging
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -48,6 +49,34 @@ def system(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("system")
     build_all(out / "dist")
     return build_system(out / "dist", out / "ballscrew.ssp")
+
+
+#: the modules a built FMU brings into the process (its slave, slave core and models, by hash)
+_FMU_MODULE = re.compile(r"(ballscrew_\w*|\w+_slave)_[0-9a-f]{12}(\.|$)")
+
+
+def _forget_fmu_modules(before: set) -> None:
+    for name in [n for n in list(sys.modules) if n not in before and _FMU_MODULE.match(n)]:
+        del sys.modules[name]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _fmu_modules_of_the_module():
+    """All Python FMUs in a process share sys.modules: a module that a test file's FMUs loaded
+    (a build of other content under the same name, in the isolation tests) would be found by
+    the FMUs of every later test in that worker, whatever the order. Each file's and each
+    test's are forgotten when it ends; FMUs still open keep theirs (found in a random order:
+    test_standalone's builds before test_system's, 21 failures)."""
+    before = set(sys.modules)
+    yield
+    _forget_fmu_modules(before)
+
+
+@pytest.fixture(autouse=True)
+def _fmu_modules_of_the_test():
+    before = set(sys.modules)
+    yield
+    _forget_fmu_modules(before)
 
 
 def pytest_collection_modifyitems(config, items):
