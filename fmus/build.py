@@ -51,9 +51,15 @@ import zipfile
 from pathlib import Path
 from typing import Iterable, Sequence
 
+from . import native as _native
+
 ROOT = Path(__file__).resolve().parent.parent
 MODELS_DIR = ROOT / "fmus" / "models"
 SLAVES_DIR = ROOT / "fmus" / "slaves"
+NATIVE_DIR = ROOT / "fmus" / "native"  # our library's C sources (fmus/native/__init__.py)
+#: where each FMI version keeps the library this machine loads
+PLATFORM_DIRS = {2: "binaries/linux64/", 3: "binaries/x86_64-linux/"}
+PYTHON_RUNTIME = "resources/python_runtime.txt"  # a standalone build's CPython, for our library
 TEMPLATES = {2: "model_slave.py", 3: "model_slave3.py"}  # slave script per FMI version, in SLAVES_DIR
 CORE = "core.py"  # the slave core, in SLAVES_DIR
 FMI_VERSIONS = (2, 3)
@@ -113,11 +119,12 @@ class BuildError(Exception):
 
 
 # -- hashing and staging -------------------------------------------------------------
-def _sources(models_dir: Path, slaves_dir: Path = SLAVES_DIR) -> list[tuple[str, Path]]:
+def _sources(models_dir: Path, slaves_dir: Path = SLAVES_DIR, native_dir: Path = NATIVE_DIR) -> list[tuple[str, Path]]:
     files = [(f"models/{p.relative_to(models_dir).as_posix()}", p) for p in models_dir.rglob("*.py")
              if "__pycache__" not in p.parts]
     files += [(f"slaves/{p.relative_to(slaves_dir).as_posix()}", p) for p in slaves_dir.rglob("*.py")
               if "__pycache__" not in p.parts]
+    files += [(f"native/{p.name}", p) for p in native_dir.iterdir() if p.suffix in (".c", ".h", ".py")]
     files.append(("build.py", Path(__file__).resolve()))
     return sorted(files)
 
@@ -132,11 +139,11 @@ def _library_version(name: str) -> str:
         return "none"
 
 
-def source_hash(models_dir: Path = MODELS_DIR, slaves_dir: Path = SLAVES_DIR) -> str:
+def source_hash(models_dir: Path = MODELS_DIR, slaves_dir: Path = SLAVES_DIR, native_dir: Path = NATIVE_DIR) -> str:
     """Digest of everything an FMU's behaviour depends on (12 hex digits)."""
     libraries = f"pythonfmu {_library_version('pythonfmu')}\0pythonfmu3 {_library_version('pythonfmu3')}\0"
     h = hashlib.sha256(libraries.encode())
-    for name, path in _sources(Path(models_dir), Path(slaves_dir)):
+    for name, path in _sources(Path(models_dir), Path(slaves_dir), Path(native_dir)):
         h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()[:HASH_LENGTH]
 
@@ -150,7 +157,8 @@ def _snapshot(models_dir: Path, into: Path) -> tuple[Path, Path, str]:
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
     models = shutil.copytree(models_dir, into / "models", ignore=ignore)
     slaves = shutil.copytree(SLAVES_DIR, into / "slaves", ignore=ignore)
-    return Path(models), Path(slaves), source_hash(models, slaves)
+    native = shutil.copytree(NATIVE_DIR, into / "native", ignore=ignore)
+    return Path(models), Path(slaves), source_hash(models, slaves, native)
 
 
 def _slave_script(template: Path, identifier: str, package: str, core: str, build_hash: str) -> str:
@@ -395,10 +403,46 @@ def _recorded_hash(fmu: Path) -> str | None:
     return None if info is None else info.get("hash")
 
 
-def _up_to_date(fmu: Path, build_hash: str, fmi_version: int, standalone: dict | None) -> bool:
+def _up_to_date(fmu: Path, build_hash: str, fmi_version: int, standalone: dict | None, native: bool) -> bool:
     info = _recorded(fmu) if fmu.exists() else None
     return (info is not None and info.get("hash") == build_hash and info.get("fmi_version", 2) == fmi_version
-            and info.get("standalone") == standalone)
+            and info.get("standalone") == standalone and bool(info.get("native")) == native)
+
+
+# -- the library step: ours (fmus/native) where a C compiler is found --------------------------
+class _Library:
+    """The shared library this build puts into the FMUs for this machine: ours, compiled
+    once per build when first needed, or (no compiler) the FMI library's own, said in one line."""
+
+    def __init__(self, fmi_version: int, snapshot: Path):
+        self.fmi_version, self.work, self.native_dir = fmi_version, snapshot / "native-build", snapshot / "native"
+        self._data: bytes | None = None
+        self.record: dict | None = None
+        try:
+            _native.find_compiler()
+            self.wanted = True
+        except _native.NativeUnavailable as exc:
+            self._fall_back(exc)
+
+    def _fall_back(self, exc: Exception) -> None:
+        self.wanted = False
+        library = "pythonfmu" if self.fmi_version == 2 else "pythonfmu3"
+        print(f"fmus.build: {exc}: the FMUs get {library}'s prebuilt library instead of ours (fmus/native)",
+              file=sys.stderr)
+
+    def data(self) -> bytes | None:
+        """Our compiled library, or None for the FMI library's."""
+        if self.wanted and self._data is None:
+            try:
+                self._data, self.record = _native.compile_library(self.fmi_version, self.work, self.native_dir)
+            except _native.NativeUnavailable as exc:
+                self._fall_back(exc)
+        return self._data
+
+
+def _python_runtime(record: dict) -> str:
+    """resources/python_runtime.txt of a standalone build: where our library finds its CPython."""
+    return f"executable={record['executable']}\nlibpython={record['libpython']}\n"
 
 
 def build_fmu(identifier: str, out_dir: str | Path = DIST, *, force: bool = False,
@@ -427,8 +471,6 @@ def build_all(out_dir: str | Path = DIST, force: bool = False, identifiers: Sequ
     if fmi_version not in FMI_VERSIONS:
         raise BuildError(f"FMI version {fmi_version!r} is not one of {', '.join(map(str, FMI_VERSIONS))}")
     record = standalone_record() if standalone else None
-    if standalone:
-        _patchelf()  # fail before building anything
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     snapshot = Path(tempfile.mkdtemp(prefix="ballscrew_fmu_build_"))
@@ -440,6 +482,9 @@ def build_all(out_dir: str | Path = DIST, force: bool = False, identifiers: Sequ
         shutil.copytree(models, snapshot / package)
         shutil.copy2(slaves / CORE, snapshot / f"{core}.py")
         kind = "slave" if fmi_version == 2 else "slave3"
+        library = _Library(fmi_version, snapshot)
+        if standalone and not library.wanted:
+            _patchelf()  # fail before building anything: the FMI library's binary gets libpython linked
         wanted = list(identifiers) if identifiers else None
         with _private_modules([package, core] + [f"{i}_{kind}_{build_hash}" for i in (wanted or [])]):
             sys.path.insert(0, str(snapshot))
@@ -454,10 +499,10 @@ def build_all(out_dir: str | Path = DIST, force: bool = False, identifiers: Sequ
             paths = []
             for identifier in wanted:
                 target = out_dir / f"{identifier}.fmu"
-                if force or not _up_to_date(target, build_hash, fmi_version, record):
+                if force or not _up_to_date(target, build_hash, fmi_version, record, library.wanted):
                     with _private_modules([f"{identifier}_{kind}_{build_hash}"]):
                         _build_one(models[identifier], snapshot, package, core, slaves / TEMPLATES[fmi_version],
-                                   build_hash, target, fmi_version, record)
+                                   build_hash, target, record, library)
                 paths.append(target)
         return paths
     finally:
@@ -465,8 +510,8 @@ def build_all(out_dir: str | Path = DIST, force: bool = False, identifiers: Sequ
 
 
 def _build_one(model_class, snapshot: Path, package: str, core: str, template: Path, build_hash: str,
-               target: Path, fmi_version: int, record: dict | None) -> None:
-    identifier = model_class.identifier
+               target: Path, record: dict | None, library: _Library) -> None:
+    identifier, fmi_version = model_class.identifier, library.fmi_version
     script_module = f"{identifier}_{'slave' if fmi_version == 2 else 'slave3'}_{build_hash}"
     staging = snapshot / identifier
     staging.mkdir()
@@ -476,49 +521,69 @@ def _build_one(model_class, snapshot: Path, package: str, core: str, template: P
         shutil.copy2(snapshot / f"{core}.py", staging / f"{core}.py")
         script = staging / f"{script_module}.py"
         script.write_text(_slave_script(template, identifier, package, core, build_hash))
-        project_files = [staging / package, staging / f"{core}.py"]
-        if fmi_version == 2:
-            library, platform_dir, fix = "pythonfmu", "binaries/linux64/", _fix_model_description
-            with _installed_builder(library) as FmuBuilder:
-                raw = FmuBuilder.build_FMU(script, dest=staging / "out", project_files=project_files,
-                                           needsExecutionTool=False, canGetAndSetFMUstate=True,
-                                           canSerializeFMUstate=True)
-        else:
-            library, platform_dir, fix = "pythonfmu3", "binaries/x86_64-linux/", _fix_model_description3
-            sys.path.insert(0, str(staging))  # the script imports the models package and the core by name
-            with _installed_builder(library) as FmuBuilder:
-                raw = FmuBuilder.build_FMU(script, dest=staging / "out", project_files=project_files,
-                                           needsExecutionTool=False, canGetAndSetFMUState=True,
-                                           canSerializeFMUState=True)
+        raw = _run_builder(fmi_version, script, staging, [staging / package, staging / f"{core}.py"])
+        fmi_library = "pythonfmu" if fmi_version == 2 else "pythonfmu3"
+        ours = library.data()
         info = {"model_identifier": identifier, "hash": build_hash, "models_package": package,
                 "slave_module": script_module, "slave_core": core, "fmi_version": fmi_version,
-                "fmi_library": _library_version(library), library: _library_version(library),
+                "fmi_library": _library_version(fmi_library), fmi_library: _library_version(fmi_library),
+                "native": library.record if ours is not None else None,
                 "python_versions": [".".join(record["python"].split(".")[:2])] if record else list(PYTHON_VERSIONS),
                 "standalone": record,
-                "sources": [name for name, _ in _sources(snapshot / "models", snapshot / "slaves")]}
-        partial = target.with_name(f".{target.name}.partial")
-        try:
-            with zipfile.ZipFile(raw) as src, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
-                for item in src.infolist():
-                    data = src.read(item.filename)
-                    if item.filename == MODEL_DESCRIPTION:
-                        data = fix(data, model_class, build_hash)
-                        info["guid"] = _guid(data)  # the master checks the two agree
-                    elif record is not None and item.filename.startswith("binaries/"):
-                        if not item.filename.startswith(platform_dir):
-                            continue  # a standalone FMU is for this machine: no other platforms
-                        if item.filename.endswith(".so"):
-                            data = _link_libpython(data, record, staging)
-                    dst.writestr(item.filename, data)
-                dst.writestr(BUILD_INFO, json.dumps(info, indent=1))
-                if f"{platform_dir}{identifier}.so" not in dst.namelist():
-                    raise BuildError(f"{identifier}: {library} put no {platform_dir}{identifier}.so into the FMU; "
-                                     f"reinstall {library}")
-            partial.replace(target)
-        finally:
-            partial.unlink(missing_ok=True)  # only left when the rewrite failed
+                "sources": [name for name, _ in _sources(snapshot / "models", snapshot / "slaves",
+                                                         snapshot / "native")]}
+        _write_fmu(raw, target, model_class, build_hash, info, ours, staging)
     finally:
         sys.path[:] = saved_path  # the builders leave the staging folder on sys.path
+
+
+def _run_builder(fmi_version: int, script: Path, staging: Path, project_files: list[Path]) -> Path:
+    """The FMI library's FMU (pythonfmu or pythonfmu3), as it builds it."""
+    if fmi_version == 2:
+        with _installed_builder("pythonfmu") as FmuBuilder:
+            return FmuBuilder.build_FMU(script, dest=staging / "out", project_files=project_files,
+                                        needsExecutionTool=False, canGetAndSetFMUstate=True,
+                                        canSerializeFMUstate=True)
+    sys.path.insert(0, str(staging))  # the script imports the models package and the core by name
+    with _installed_builder("pythonfmu3") as FmuBuilder:
+        return FmuBuilder.build_FMU(script, dest=staging / "out", project_files=project_files,
+                                    needsExecutionTool=False, canGetAndSetFMUState=True, canSerializeFMUState=True)
+
+
+def _write_fmu(raw: Path, target: Path, model_class, build_hash: str, info: dict, ours: bytes | None,
+               staging: Path) -> None:
+    """``raw`` rewritten into ``target``: the honest modelDescription, build_info, this platform's
+    library (ours if compiled; a standalone build keeps this platform only)."""
+    fmi_version, record = info["fmi_version"], info["standalone"]
+    platform_dir = PLATFORM_DIRS[fmi_version]
+    fix = _fix_model_description if fmi_version == 2 else _fix_model_description3
+    partial = target.with_name(f".{target.name}.partial")
+    try:
+        with zipfile.ZipFile(raw) as src, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
+            for item in src.infolist():
+                data = src.read(item.filename)
+                if item.filename == MODEL_DESCRIPTION:
+                    data = fix(data, model_class, build_hash)
+                    info["guid"] = _guid(data)  # the master checks the two agree
+                elif item.filename.startswith("binaries/"):
+                    if record is not None and not item.filename.startswith(platform_dir):
+                        continue  # a standalone FMU is for this machine: no other platforms
+                    if item.filename == f"{platform_dir}{model_class.identifier}.so":
+                        if ours is not None:
+                            data = ours  # finds the recorded CPython itself (python_runtime.txt)
+                        elif record is not None:
+                            data = _link_libpython(data, record, staging)
+                dst.writestr(item.filename, data)
+            dst.writestr(BUILD_INFO, json.dumps(info, indent=1))
+            if record is not None and ours is not None:
+                dst.writestr(PYTHON_RUNTIME, _python_runtime(record))
+            if f"{platform_dir}{model_class.identifier}.so" not in dst.namelist():
+                library = "pythonfmu" if fmi_version == 2 else "pythonfmu3"
+                raise BuildError(f"{model_class.identifier}: {library} put no {platform_dir}"
+                                 f"{model_class.identifier}.so into the FMU; reinstall {library}")
+        partial.replace(target)
+    finally:
+        partial.unlink(missing_ok=True)  # only left when the rewrite failed
 
 
 @contextlib.contextmanager

@@ -28,20 +28,24 @@ import json  # its C accelerator is optional: before prepare() json runs without
 import os
 import sys
 from pathlib import Path
+from typing import Any, NamedTuple
 
 BUILD_INFO = "build_info.json"
 STATE_FORMAT = 2
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 
-_prepared: dict[str, None] = {}  # resource folders already checked in this process
+_prepared: dict[str, dict] = {}  # resource folder -> its build_info, once checked in this process
 
 
 class LoadError(Exception):
     """The FMU cannot run in this process; the message says why and what to do.
 
     pythonfmu logs ``repr(exception)`` for a failed instantiation: the repr is the
-    message itself, so the host's logger shows it as written.
+    message itself, so the host's logger shows it as written. Our library
+    (fmus/native) logs the message alone, without a traceback (``load_refusal``).
     """
+
+    load_refusal = True
 
     def __repr__(self) -> str:
         return str(self)
@@ -74,14 +78,32 @@ def prepare(identifier: str, resources: str | None, fmi_version: int) -> None:
             _standalone_environment(identifier, standalone)
         _check_numpy(identifier, info)
     except LoadError as exc:
-        _refuse(fmi_version, str(exc))
-    _prepared[key] = None
+        _refuse(fmi_version, str(exc), info)
+    _prepared[key] = info
 
 
-def _refuse(fmi_version: int, message: str):
-    """Raise the LoadError; for FMI 2.0 also on stderr (pythonfmu drops the fatal
-    message when the host instantiates with logging off)."""
-    if fmi_version == 2:
+def runs_our_library(info: dict | None) -> bool:
+    """The FMU's library on this platform is ours (fmus/native), not the FMI library's."""
+    return bool(info and info.get("native")) and sys.platform.startswith("linux")
+
+
+def check_token(resources: str | None, token: str | None, identifier: str, fmi_version: int) -> None:
+    """The GUID (FMI 3.0: instantiationToken) the host passed is this build's (our library
+    passes it; pythonfmu's does not, and nothing is checked then)."""
+    info = _prepared.get(str(Path(resources).resolve())) if resources else None
+    built = (info or {}).get("guid")
+    if token is None or not built or token == built:
+        return
+    name = "GUID" if fmi_version == 2 else "instantiationToken"
+    _refuse(fmi_version, f"{identifier}: instantiated with the {name} {token!r}, but this FMU's is {built!r}: the "
+                         "host read the modelDescription.xml of another build of it; load this FMU's "
+                         "modelDescription.xml again", info)
+
+
+def _refuse(fmi_version: int, message: str, info: dict | None = None):
+    """Raise the LoadError; with pythonfmu's FMI 2.0 library also on stderr (it drops
+    the fatal message when the host instantiates with logging off; ours does not)."""
+    if fmi_version == 2 and not runs_our_library(info):
         _to_stderr(message)
     raise LoadError(message) from None
 
@@ -231,29 +253,80 @@ def check_isolation(resources: str | None, loaded, identifier: str, build_hash: 
                 f"process from {folder}, with other content than this FMU's copy in {res}. "
                 "Python FMUs in one process share modules by name: rebuild the FMUs (python -m fmus.build) "
                 "so that the module names carry the content hash of their sources, or run the two FMUs "
-                "in separate processes."))
+                "in separate processes."), _prepared.get(str(res)))
 
 
 # -- the slave -----------------------------------------------------------------------------
+class FmiTable(NamedTuple):
+    """What differs between the FMI versions, for :class:`SlaveCore` (as fmpy's wrappers do).
+
+    ``status``: ok .. fatal as the library's ``log`` wants them; ``causality``: by the
+    models' names; ``variability``: (tunable, fixed, continuous, discrete);
+    ``kinds``: the library's variable class and FMI type name per model type ("Real",
+    "Integer"); ``printf_log``: the library hands messages to the host as printf
+    formats (FMI 2.0), so a "%" is doubled.
+    """
+
+    version: int
+    library: Any
+    status: tuple
+    causality: dict
+    variability: tuple
+    initial_exact: Any
+    kinds: dict
+    printf_log: bool
+
+
 class SlaveCore:
-    """The FMI-independent part of a slave around one ``ModelInstance``.
+    """Everything of a slave around one ``ModelInstance``, whichever FMI version wraps it.
 
-    The wrapper (FMI 2.0 or 3.0) sets ``models``, ``errors`` (the bundled models package
-    and its errors module), ``fmi_version`` and the status values ``STATUS`` (ok ..
-    fatal, as its FMI library's ``log`` wants them), registers the variables and maps its
-    library's callbacks to the methods below.
+    The slave script (model_slave.py, model_slave3.py) derives its class from this and
+    its FMI library's base class, and sets ``models``, ``errors`` (the bundled models
+    package and its errors module), ``fmi`` (its :class:`FmiTable`), ``build_hash``,
+    ``identifier`` and ``loaded`` (the modules it runs, for the isolation check); its
+    ``__init__`` calls :meth:`_setup`. The library's method names map to the generic
+    ones below (get_real / get_float64 -> :meth:`get_reals`, ...).
 
-    Nothing here raises into the FMI library: pythonfmu 0.7.0 turns an exception into
-    fmi2Fatal and after a second one the instance is corrupt. An error is logged, the
-    instance remembers it, and every later step logs it again and is refused
-    (fmi2Discard / fmi3Discard).
+    Statuses. Under pythonfmu's libraries nothing may raise (an exception becomes Fatal
+    and may corrupt the instance) and a setter cannot return a status: an error is
+    logged, the instance remembers it, and every later step logs it again and is
+    refused (Discard). Under our library (fmus/native) a call that logs an error returns
+    Error: a refused setter (a fixed parameter, a NaN input) returns Error and changes
+    nothing, so it is not remembered; a failed initialization or step is (every later
+    step returns Error), until a reset or a restored state.
     """
 
     models = None
     errors = None
-    fmi_version = 2
-    STATUS: tuple = (OK, WARNING, DISCARD, ERROR, FATAL)
+    fmi: FmiTable
     build_hash = ""
+    identifier = ""
+    loaded: list = []
+
+    def _setup(self, kwargs: dict, token: str | None, layer: str | None) -> None:
+        """The checks (build, isolation, GUID), the model instance and the variables."""
+        identifier = kwargs.get("model_identifier") or self.identifier
+        version = self.fmi.version
+        prepare(identifier, self.resources, fmi_version=version)  # this FMU's own build_info
+        check_isolation(self.resources, self.loaded, identifier, self.build_hash, fmi_version=version)
+        check_token(self.resources, token, identifier, version)
+        self.native = layer == "ballscrew-native"
+        self._setup_core(identifier)
+        self._warn_pythonfmu(self.fmi.library)
+        self._register()
+
+    def _register(self) -> None:
+        """Every variable once, in the table's order: its value reference is its index."""
+        tunable, fixed, continuous, discrete = self.fmi.variability
+        for v in self.instance.variables:
+            if v.causality == "parameter":
+                variability, initial = (tunable if v.name in self.tunable else fixed), None
+            else:
+                variability = continuous if v.type == "Real" else discrete
+                initial = self.fmi.initial_exact if v.causality == "output" else None
+            kind = self.fmi.kinds[v.type][0]
+            self.register_variable(kind(v.name, causality=self.fmi.causality[v.causality], variability=variability,
+                                        initial=initial, description=v.description, start=v.start))
 
     def _setup_core(self, identifier: str) -> None:
         model_class = self.models.MODELS[identifier]
@@ -268,12 +341,25 @@ class SlaveCore:
         self.tunable = frozenset(self.instance.tunable())
         self.reals = frozenset(i for i, k in enumerate(self.kinds) if k == "Real")
         self.integers = frozenset(i for i, k in enumerate(self.kinds) if k == "Integer")
+        self.time_vr = len(self.kinds) if self.fmi.version == 3 else None  # FMI 3.0's independent variable
+        self._checked: dict[str, set] = {"Real": set(), "Integer": set()}  # value-reference tuples seen valid
+
+    def log(self, msg, status=None, category=None, debug=None):
+        status = self.fmi.status[OK] if status is None else status
+        if self.fmi.printf_log:  # the library hands messages to the host's logger as printf formats
+            super().log(str(msg).replace("%", "%%"), status, category)
+        else:
+            super().log(str(msg), status, category, bool(debug))
 
     # -- errors ------------------------------------------------------------------------
-    def _fail(self, message: str) -> None:
-        self.log(message, self.STATUS[ERROR])
-        if self.error is None:
+    def _fail(self, message: str, sticky: bool = True) -> None:
+        self.log(message, self.fmi.status[ERROR])
+        if sticky and self.error is None:
             self.error = message
+
+    def _refused(self, message: str) -> None:
+        """A value not taken: remembered only where the setter cannot return Error."""
+        self._fail(message, sticky=not self.native)
 
     def _unexpected(self, where: str) -> None:
         import traceback
@@ -289,14 +375,48 @@ class SlaveCore:
         if built != module.__version__:
             self.log(f"{self.modelName}: built with {module.__name__} {built}, running with {module.__name__} "
                      f"{module.__version__} from {Path(module.__file__).parent}, loaded first in this process",
-                     self.STATUS[WARNING])
+                     self.fmi.status[WARNING])
 
     # -- variable access ---------------------------------------------------------------
+    def get_reals(self, vrs):
+        """get_real / get_float64. The fast path: a tuple already seen valid (our library
+        passes the same tuple for the same value references); else every check."""
+        if vrs.__class__ is tuple and vrs in self._checked["Real"]:
+            try:
+                return self.instance.get_many(vrs)
+            except Exception:  # say which one, below
+                pass
+        if self.time_vr is not None and self.time_vr in vrs:
+            return [self._now() if vr == self.time_vr else self._get(self.reals, "Real", [vr], float("nan"))[0]
+                    for vr in vrs]
+        return self._get(self.reals, "Real", vrs, float("nan"))
+
+    def get_integers(self, vrs):
+        return self._get(self.integers, "Integer", vrs, 0, int)
+
+    def set_reals(self, vrs, values):
+        if vrs.__class__ is tuple and vrs in self._checked["Real"]:
+            try:
+                self.instance.set_many(vrs, values)
+                return
+            except Exception:  # say which one, below
+                pass
+        self._set(self.reals, "Real", vrs, values)
+
+    def set_integers(self, vrs, values):
+        self._set(self.integers, "Integer", vrs, [int(v) for v in values])
+
+    def _now(self) -> float:
+        model = self.instance.model
+        return model.t if model is not None else self.start_time
+
     def _get(self, allowed: frozenset, kind: str, vrs, invalid, cast=None):
         """The values of vrs; ``cast`` (e.g. int) where the instance's values need it."""
         if allowed.issuperset(vrs):
             try:
                 values = self.instance.get_many(vrs)
+                if vrs.__class__ is tuple:
+                    self._checked[kind].add(vrs)
                 return values if cast is None else [cast(x) for x in values]
             except Exception:  # say which one, and return an invalid value for it rather than raise
                 pass
@@ -305,7 +425,7 @@ class SlaveCore:
 
     def _get_one(self, allowed, kind, vr, invalid):
         if vr not in allowed:
-            self._fail(f"{self.modelName}: value reference {vr} is not a {kind} variable")
+            self._fail(f"{self.modelName}: value reference {vr} is not a {self.fmi.kinds[kind][1]} variable")
             return invalid
         name = self.instance.variables[vr].name
         try:
@@ -317,19 +437,28 @@ class SlaveCore:
         return invalid
 
     def _set(self, allowed: frozenset, kind: str, vrs, values) -> None:
+        valid = True
         for vr, value in zip(vrs, values):
             if vr not in allowed:
-                self._fail(f"{self.modelName}: value reference {vr} is not a {kind} variable")
+                self._refused(f"{self.modelName}: value reference {vr} is not a {self.fmi.kinds[kind][1]} variable")
+                valid = False
                 continue
             try:
                 self.instance.set(vr, value)
             except self.errors.ModelError as exc:
-                self._fail(str(exc))
+                self._refused(str(exc))
+                valid = False
             except Exception:
                 self._unexpected(f"setting {self.instance.variables[vr].name} = {value!r}")
+                valid = False
+        if valid and vrs.__class__ is tuple:
+            self._checked[kind].add(vrs)
 
     # -- life cycle ----------------------------------------------------------------------
-    def _initialize(self) -> None:
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self.start_time = float(start_time)
+
+    def exit_initialization_mode(self):
         try:
             self.instance.initialize(self.start_time)
             self.stepped = False
@@ -338,11 +467,17 @@ class SlaveCore:
         except Exception:
             self._unexpected("exit_initialization_mode")
 
-    def _step(self, current_time: float, step_size: float) -> bool:
+    def do_step(self, current_time, step_size):
         if self.error is not None:
             self.log(f"{self.modelName}: step at t = {current_time!r} s refused after an earlier error: "
-                     f"{self.error}", self.STATUS[ERROR])
+                     f"{self.error}", self.fmi.status[ERROR])
             return False
+        model = self.instance.model
+        if self.fmi.version == 3 and not self.stepped and model is not None and current_time != model.t:
+            self.start_time = float(current_time)  # pythonfmu3's library does not pass the start time on
+            self.exit_initialization_mode()
+            if self.error is not None:
+                return False
         try:
             self.instance.do_step(current_time, step_size)
         except self.errors.ModelError as exc:

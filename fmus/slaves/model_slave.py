@@ -58,8 +58,15 @@ from pythonfmu.variables import Integer, Real  # noqa: E402
 _models = importlib.import_module(MODELS_PACKAGE)
 _errors = importlib.import_module(MODELS_PACKAGE + ".errors")
 
-_CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
-              "output": Fmi2Causality.output}
+#: what FMI 2.0 and pythonfmu name differently from FMI 3.0 (model_slave3.py has the other table)
+FMI = _core.FmiTable(
+    version=2, library=pythonfmu,
+    status=(Fmi2Status.ok, Fmi2Status.warning, Fmi2Status.discard, Fmi2Status.error, Fmi2Status.fatal),
+    causality={"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input, "output": Fmi2Causality.output},
+    variability=(Fmi2Variability.tunable, Fmi2Variability.fixed, Fmi2Variability.continuous,
+                 Fmi2Variability.discrete),
+    initial_exact=Fmi2Initial.exact, kinds={"Real": (Real, "Real"), "Integer": (Integer, "Integer")},
+    printf_log=True)
 # what this FMU runs, for the isolation check (none in the source tree, nor in a builder's
 # private import of this script)
 _LOADED = [] if MODELS_PACKAGE == "fmus.models" or __name__ not in sys.modules else [
@@ -69,50 +76,13 @@ _LOADED = [] if MODELS_PACKAGE == "fmus.models" or __name__ not in sys.modules e
 class ModelSlave(_core.SlaveCore, Fmi2Slave):
     """FMI 2.0 co-simulation slave around one ``fmus.models.ModelInstance``."""
 
-    models, errors, fmi_version, build_hash = _models, _errors, 2, BUILD_HASH
-    STATUS = (Fmi2Status.ok, Fmi2Status.warning, Fmi2Status.discard, Fmi2Status.error, Fmi2Status.fatal)
+    models, errors, fmi, build_hash, identifier, loaded = _models, _errors, FMI, BUILD_HASH, MODEL_IDENTIFIER, _LOADED
 
     def __init__(self, **kwargs):
-        identifier = kwargs.pop("model_identifier", None) or MODEL_IDENTIFIER
+        token, layer = kwargs.pop("fmi_token", None), kwargs.pop("fmi_layer", None)  # from our library only
+        setup = {"model_identifier": kwargs.pop("model_identifier", None)}
         super().__init__(**kwargs)
-        _core.prepare(identifier, self.resources, fmi_version=2)  # this FMU's own build_info
-        _core.check_isolation(self.resources, _LOADED, identifier, BUILD_HASH, fmi_version=2)
-        self._setup_core(identifier)
-        self._warn_pythonfmu(pythonfmu)
-        for v in self.instance.variables:
-            if v.causality == "parameter":
-                variability = Fmi2Variability.tunable if v.name in self.tunable else Fmi2Variability.fixed
-                initial = None
-            else:
-                variability = Fmi2Variability.continuous if v.type == "Real" else Fmi2Variability.discrete
-                initial = Fmi2Initial.exact if v.causality == "output" else None
-            kind = Real if v.type == "Real" else Integer
-            self.register_variable(kind(v.name, causality=_CAUSALITY[v.causality], variability=variability,
-                                        initial=initial, description=v.description, start=v.start))
+        self._setup(setup, token, layer)
 
-    def log(self, msg, status=Fmi2Status.ok, category=None, debug=None):
-        # the C++ layer hands messages to the host's logger as printf formats
-        super().log(str(msg).replace("%", "%%"), status, category)
-
-    # -- variable access ---------------------------------------------------------
-    def get_real(self, vrs):
-        return self._get(self.reals, "Real", vrs, float("nan"))
-
-    def get_integer(self, vrs):
-        return self._get(self.integers, "Integer", vrs, 0, int)
-
-    def set_real(self, vrs, values):
-        self._set(self.reals, "Real", vrs, values)
-
-    def set_integer(self, vrs, values):
-        self._set(self.integers, "Integer", vrs, [int(v) for v in values])
-
-    # -- life cycle --------------------------------------------------------------
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self.start_time = float(start_time)
-
-    def exit_initialization_mode(self):
-        self._initialize()
-
-    def do_step(self, current_time, step_size):
-        return self._step(current_time, step_size)
+    get_real, get_integer = _core.SlaveCore.get_reals, _core.SlaveCore.get_integers
+    set_real, set_integer = _core.SlaveCore.set_reals, _core.SlaveCore.set_integers

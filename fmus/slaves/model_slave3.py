@@ -43,8 +43,15 @@ from pythonfmu3.variables import Float64, Int32  # noqa: E402
 _models = importlib.import_module(MODELS_PACKAGE)
 _errors = importlib.import_module(MODELS_PACKAGE + ".errors")
 
-_CAUSALITY = {"parameter": Fmi3Causality.parameter, "input": Fmi3Causality.input,
-              "output": Fmi3Causality.output}
+#: what FMI 3.0 and pythonfmu3 name differently from FMI 2.0 (model_slave.py has the other table)
+FMI = _core.FmiTable(
+    version=3, library=pythonfmu3,
+    status=(Fmi3Status.ok, Fmi3Status.warning, Fmi3Status.discard, Fmi3Status.error, Fmi3Status.fatal),
+    causality={"parameter": Fmi3Causality.parameter, "input": Fmi3Causality.input, "output": Fmi3Causality.output},
+    variability=(Fmi3Variability.tunable, Fmi3Variability.fixed, Fmi3Variability.continuous,
+                 Fmi3Variability.discrete),
+    initial_exact=Fmi3Initial.exact, kinds={"Real": (Float64, "Float64"), "Integer": (Int32, "Int32")},
+    printf_log=False)
 # what this FMU runs, for the isolation check (none in the source tree, nor in a builder's
 # private import of this script)
 _LOADED = [] if MODELS_PACKAGE == "fmus.models" or __name__ not in sys.modules else [
@@ -54,56 +61,13 @@ _LOADED = [] if MODELS_PACKAGE == "fmus.models" or __name__ not in sys.modules e
 class ModelSlave3(_core.SlaveCore, Fmi3Slave):
     """FMI 3.0 co-simulation slave around one ``fmus.models.ModelInstance``."""
 
-    models, errors, fmi_version, build_hash = _models, _errors, 3, BUILD_HASH
-    STATUS = (Fmi3Status.ok, Fmi3Status.warning, Fmi3Status.discard, Fmi3Status.error, Fmi3Status.fatal)
+    models, errors, fmi, build_hash, identifier, loaded = _models, _errors, FMI, BUILD_HASH, MODEL_IDENTIFIER, _LOADED
 
     def __init__(self, **kwargs):
-        identifier = kwargs.pop("model_identifier", None) or MODEL_IDENTIFIER
+        token, layer = kwargs.pop("fmi_token", None), kwargs.pop("fmi_layer", None)  # from our library only
+        setup = {"model_identifier": kwargs.pop("model_identifier", None)}
         super().__init__(**kwargs)
-        _core.prepare(identifier, self.resources, fmi_version=3)  # this FMU's own build_info
-        _core.check_isolation(self.resources, _LOADED, identifier, BUILD_HASH, fmi_version=3)
-        self._setup_core(identifier)
-        self._warn_pythonfmu(pythonfmu3)
-        self.time_vr = len(self.instance.variables)
-        for v in self.instance.variables:
-            if v.causality == "parameter":
-                variability = Fmi3Variability.tunable if v.name in self.tunable else Fmi3Variability.fixed
-                initial = None
-            else:
-                variability = Fmi3Variability.continuous if v.type == "Real" else Fmi3Variability.discrete
-                initial = Fmi3Initial.exact if v.causality == "output" else None
-            kind = Float64 if v.type == "Real" else Int32
-            self.register_variable(kind(v.name, causality=_CAUSALITY[v.causality], variability=variability,
-                                        initial=initial, description=v.description, start=v.start))
+        self._setup(setup, token, layer)
 
-    def log(self, msg, status=Fmi3Status.ok, category=None, debug=False):
-        super().log(str(msg), status, category, debug)
-
-    # -- variable access ---------------------------------------------------------
-    def get_float64(self, vrs):
-        if self.time_vr in vrs:
-            model = self.instance.model
-            now = model.t if model is not None else self.start_time
-            return [now if vr == self.time_vr else self._get(self.reals, "Float64", [vr], float("nan"))[0]
-                    for vr in vrs]
-        return self._get(self.reals, "Float64", vrs, float("nan"))
-
-    def get_int32(self, vrs):
-        return self._get(self.integers, "Int32", vrs, 0, int)
-
-    def set_float64(self, vrs, values):
-        self._set(self.reals, "Float64", vrs, values)
-
-    def set_int32(self, vrs, values):
-        self._set(self.integers, "Int32", vrs, [int(v) for v in values])
-
-    # -- life cycle --------------------------------------------------------------
-    def exit_initialization_mode(self):
-        self._initialize()
-
-    def do_step(self, current_time, step_size):
-        model = self.instance.model
-        if not self.stepped and model is not None and self.error is None and current_time != model.t:
-            self.start_time = float(current_time)  # pythonfmu3 did not pass the start time on
-            self._initialize()
-        return self._step(current_time, step_size)
+    get_float64, get_int32 = _core.SlaveCore.get_reals, _core.SlaveCore.get_integers
+    set_float64, set_int32 = _core.SlaveCore.set_reals, _core.SlaveCore.set_integers
