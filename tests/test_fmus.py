@@ -390,42 +390,40 @@ class RawFMU:
         shutil.rmtree(self.dir, ignore_errors=True)
 
 
-def test_nan_input_is_logged_and_refuses_the_next_step(fmus):
+def test_nan_input_is_refused_by_the_setter(fmus):
+    """Our library: the setter returns fmi2Error with the reason logged and takes nothing, so
+    the instance goes on (pythonfmu's library: tests/test_native.py)."""
     raw = RawFMU(fmus["BallScrewPlant"])
     try:
         assert raw.init() == 0
         assert raw.do_step(0.0) == 0
-        status = raw.set_real("u", math.nan)
-        assert status == 0  # pythonfmu's setReal cannot return a status; the error is logged
+        assert raw.set_real("u", math.nan) == 3  # fmi2Error
         assert raw.log == [(3, "BallScrewPlant: input u = nan is not finite; check the component that drives it")]
-        assert raw.do_step(H) == 2  # fmi2Discard
-        assert raw.log[-1][0] == 3 and "refused" in raw.log[-1][1] and "input u = nan" in raw.log[-1][1]
+        assert raw.do_step(H) == 0  # the refused value was not taken
     finally:
         raw.close()
     plant = FMUComponent("plant", fmus["BallScrewPlant"])
     try:
         plant.initialize(0.0, None)
-        with pytest.raises(CosimError, match=r"plant: fmi2SetReal logged an error: .*input u = inf is not finite"):
+        with pytest.raises(CosimError, match=r"plant: fmi2SetReal returned error: .*input u = inf is not finite") as err:
             plant.set(plant.refs(["u"]), [math.inf])
-        with pytest.raises(CosimError, match=r"plant: fmi2DoStep\(t = 0 s, h = 0.001 s\) returned discard: "
-                                             r"BallScrewPlant: step at t = 0.0 s refused after an earlier error") as err:
-            plant.do_step(0.0, H)
         # typed, like fmpy's FMICallException: the function and the status are kept
         assert isinstance(err.value, FMIError)
-        assert (err.value.component, err.value.function, err.value.status) == ("plant", "fmi2DoStep", 2)
+        assert (err.value.component, err.value.function, err.value.status) == ("plant", "fmi2SetReal", 3)
         assert "input u = inf is not finite" in err.value.messages[0]
+        plant.do_step(0.0, H)
     finally:
         plant.close()
 
 
-def test_parameter_out_of_range_is_logged_at_initialization(fmus):
+def test_parameter_out_of_range_is_an_error_at_initialization(fmus):
     raw = RawFMU(fmus["BallScrewPlant"])
     try:
-        assert raw.set_real("J", -1.0) == 0
-        assert raw.init() == 0  # void in pythonfmu: logged, then every step is refused
+        assert raw.set_real("J", -1.0) == 0  # checked with the others at initialization
+        assert raw.init() == 3  # fmi2Error; every later step is refused
         msg = "initialization failed: PlantParams.J = -1 kg.m2 is out of range; allowed: (0, inf)"
         assert raw.log == [(3, msg)]
-        assert raw.do_step() == 2
+        assert raw.do_step() == 3
         assert raw.log[-1] == (3, f"BallScrewPlant: step at t = 0.0 s refused after an earlier error: {msg}")
     finally:
         raw.close()
@@ -433,25 +431,13 @@ def test_parameter_out_of_range_is_logged_at_initialization(fmus):
     others = [FMUComponent(ident, fmus[ident]) for ident in IDS]  # messages must not go to these
     try:
         plant.set_start_values({"T_s": 0.05})  # below T_c: a relation checked at initialization
-        with pytest.raises(UsageError, match=r"plant: fmi2ExitInitializationMode logged an error: initialization "
+        with pytest.raises(UsageError, match=r"plant: fmi2ExitInitializationMode returned error: initialization "
                                              r"failed: .*T_s.*T_c"):
             plant.initialize(0.0, None)
         assert all(c.messages == [] for c in others)
     finally:
         for c in [plant] + others:
             c.close()
-
-
-def test_pythonfmu_drops_every_message_when_logging_is_off(fmus):
-    """Measured pythonfmu 0.7.0 behaviour, pinned: the status still says something failed."""
-    raw = RawFMU(fmus["BallScrewPlant"], logging_on=False)
-    try:
-        raw.set_real("J", -1.0)
-        assert raw.init() == 0
-        assert raw.do_step() == 2
-        assert raw.log == []
-    finally:
-        raw.close()
 
 
 def test_closing_removes_the_extracted_folder_also_after_errors(fmus, tmp_path):
@@ -657,16 +643,14 @@ def test_fmu_runs_outside_the_repository_with_only_fmpy_and_numpy(fmus, fmpy_onl
     np.testing.assert_allclose(rows, expected, rtol=0, atol=1e-12)
 
 
-def test_fmu_runs_in_a_c_host_with_libpython_preloaded(fmus, tmp_path):
-    """A non-Python host: the FMU's library needs libpython preloaded (it does not link it)."""
-    import sysconfig
-
+def test_fmu_runs_in_a_c_host_told_only_which_python(fmus, tmp_path):
+    """A non-Python host: our library finds libpython through the Python it is told
+    (COSIM_FMU_PYTHON; else python3 on PATH), with no LD_PRELOAD and no PYTHONPATH."""
     from fmpy import extract, read_model_description
 
     cc = shutil.which("cc") or shutil.which("gcc")
-    libpython = Path(sysconfig.get_config_var("LIBDIR") or "") / (sysconfig.get_config_var("LDLIBRARY") or "")
-    if cc is None or not sysconfig.get_config_var("Py_ENABLE_SHARED") or not libpython.is_file():
-        pytest.skip("needs a C compiler and a shared libpython")
+    if cc is None:
+        pytest.skip("needs a C compiler")
     host = tmp_path / "host"
     subprocess.run([cc, "-O1", "-o", str(host), str(ROOT / "tests" / "fmi2_host.c"), "-ldl"], check=True)
     md = read_model_description(str(fmus["BallScrewPlant"]))
@@ -675,18 +659,19 @@ def test_fmu_runs_in_a_c_host_with_libpython_preloaded(fmus, tmp_path):
     library = unzipped / "binaries" / "linux64" / "BallScrewPlant.so"
     args = [str(host), str(library), (unzipped / "resources").as_uri(), md.guid, str(vr["u"]), str(vr["q_true"]),
             "200", "0.3"]
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "LD_PRELOAD")}
-    bare = subprocess.run(args, env=env, capture_output=True, text=True, timeout=120)
-    assert bare.returncode != 0 and "undefined symbol" in bare.stderr  # no libpython: the library cannot load
-    numpy_site = str(Path(np.__file__).resolve().parent.parent)
-    run = subprocess.run(args, env=dict(env, LD_PRELOAD=str(libpython), PYTHONPATH=numpy_site),
-                         capture_output=True, text=True, timeout=120)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "LD_PRELOAD", "VIRTUAL_ENV")}
+    run = subprocess.run(args, env=dict(env, COSIM_FMU_PYTHON=sys.executable), capture_output=True, text=True,
+                         timeout=120)
     assert run.returncode == 0, run.stderr
     block = ModelComponent("plant", "BallScrewPlant")
     block.initialize(0.0, None)
     (expected,) = lockstep([block], 200, np.full((200, 1), 0.3))
     q_true = np.array([float(x) for x in run.stdout.split()])
     np.testing.assert_array_equal(q_true[:-1], expected[1:, block.outputs().index("q_true")])
+    missing = subprocess.run(args, env=dict(env, COSIM_FMU_PYTHON="/nonexistent/python3"), capture_output=True,
+                             text=True, timeout=120)
+    assert missing.returncode == 4  # fmi2Instantiate returned NULL, saying why
+    assert "cannot run the FMU's Python code: /nonexistent/python3 did not run" in missing.stderr
 
 
 CHANGED_PLANT = """

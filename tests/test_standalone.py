@@ -126,21 +126,21 @@ def run_clean(args, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run(["env", "-i", *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=300)
 
 
-def test_standalone_fmus_record_their_python_and_link_it(standalone):
-    import sysconfig
-
+def test_standalone_fmus_record_their_python(standalone):
+    """Our library finds the recorded CPython itself (resources/python_runtime.txt); it
+    links no libpython (with pythonfmu's library, patchelf links it: tests/test_native.py)."""
     for ident, fmu in standalone.items():
         info = recorded(fmu)
         record = info["standalone"]
         assert record["prefix"] == sys.base_prefix and record["environment"] == sys.prefix
         assert info["python_versions"] == [f"{sys.version_info.major}.{sys.version_info.minor}"]
         assert str(Path(np.__file__).resolve().parent.parent) in record["site_packages"]
+        assert info["native"] is not None
         with zipfile.ZipFile(fmu) as zf:
             binaries = [n for n in zf.namelist() if n.startswith("binaries/")]
             assert binaries == [f"binaries/linux64/{ident}.so"]  # this machine's platform only
-            library = zf.read(binaries[0])
-        assert sysconfig.get_config_var("INSTSONAME").encode() in library  # NEEDED, with its run path
-        assert str(Path(record["libpython"]).parent).encode() in library
+            runtime = zf.read("resources/python_runtime.txt").decode()
+        assert runtime == f"executable={record['executable']}\nlibpython={record['libpython']}\n"
 
 
 @pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
@@ -249,8 +249,8 @@ def test_no_numpy_is_explained(default_fmus, tmp_path):
     assert "BallScrewPlant: numpy cannot be imported in the Python that runs this FMU" in message
     assert f"Install numpy into that environment ({venv}/bin/python -m pip install numpy)" in message
     assert "standalone build (python -m fmus.build --standalone)" in message
-    assert result["messages_logging_0"] == []  # pythonfmu drops it with logging off...
-    assert stderr.count("FMU error: BallScrewPlant: numpy cannot be imported") == 2  # ...stderr has it
+    assert result["messages_logging_0"] == result["messages_logging_1"]  # errors reach the logger, logging off too
+    assert "FMU error:" not in stderr  # and are not repeated on stderr (as for pythonfmu's library)
 
 
 def _version_mismatch_checks(component_error: str, raw_messages: list, stderr: str, expected: str):
@@ -271,7 +271,7 @@ def test_standalone_fmu_in_a_python_of_another_recorded_version_is_refused(stand
                 f"{sys.base_prefix}, and it was loaded by Python {sys.version.split()[0]}")
     assert expected in message
     assert "For a Python host, use the default build (python -m fmus.build)" in message
-    assert "FMU error: " + expected in capfd.readouterr().err  # also on stderr (pythonfmu: logging may be off)
+    assert "FMU error: " not in capfd.readouterr().err  # our library logs it whatever the logging flag
 
 
 def test_default_fmu_in_an_unsupported_python_is_refused(default_fmus, tmp_path, capfd):
@@ -283,11 +283,12 @@ def test_default_fmu_in_an_unsupported_python_is_refused(default_fmus, tmp_path,
     print(f"\ndefault FMU, unsupported Python:\n{message}")
     assert f"Trajectory: this FMU runs in CPython 3.10; it was loaded by Python {sys.version.split()[0]}" in message
     assert "rebuild it with the Python that will load it (python -m fmus.build)" in message
-    assert "FMU error: Trajectory: this FMU runs in CPython 3.10" in capfd.readouterr().err
+    assert "FMU error: " not in capfd.readouterr().err
 
 
 def _other_cpython() -> str | None:
-    """A CPython 3.x other than this one on the machine (pyenv or PATH), if any."""
+    """A CPython 3.11+ other than this one on the machine (pyenv or PATH), if any (older ones
+    are refused by our library before any Python code runs: "a CPython 3.11 or later is needed")."""
     here = f"{sys.version_info.major}.{sys.version_info.minor}"
     candidates = sorted(Path(os.environ.get("PYENV_ROOT", "/root/.pyenv")).glob("versions/3.*/bin/python3"))
     candidates += [Path(p) for p in (shutil.which(f"python3.{m}") for m in range(8, 15)) if p]
@@ -297,7 +298,7 @@ def _other_cpython() -> str | None:
                                      capture_output=True, text=True, timeout=30).stdout.strip()
         except OSError:
             continue
-        if version and version != here and tuple(map(int, version.split("."))) >= (3, 8):
+        if version and version != here and tuple(map(int, version.split("."))) >= (3, 11):
             return str(exe)
     return None
 
@@ -312,7 +313,7 @@ def test_standalone_fmu_in_a_real_other_cpython_is_refused_without_a_crash(stand
     print(f"\nstandalone FMU in Python {result['python']}:\n{message}")
     assert "BallScrewPlant: this is a standalone FMU, built for the CPython" in message
     assert f"loaded by Python {result['python']}" in message
-    assert not result["instance_logging_0"] and "FMU error: BallScrewPlant: this is a standalone FMU" in stderr
+    assert not result["instance_logging_0"] and result["messages_logging_0"] == result["messages_logging_1"]
 
 
 def test_code_of_another_build_already_loaded_is_explained_also_with_logging_off(default_fmus, tmp_path, capfd):
@@ -332,11 +333,12 @@ def test_code_of_another_build_already_loaded_is_explained_also_with_logging_off
         folder = fmpy_extract(str(impostor), str(tmp_path / "unzipped"))
         raw = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier="BallScrewPlant", instanceName="raw")
         with pytest.raises(Exception, match="Failed to instantiate"):
-            raw.instantiate(loggingOn=False)
+            raw.instantiate(loggingOn=False)  # fmpy's default logger prints what the FMU logs
         raw.freeLibrary()
     finally:
         original.close()
-    err = capfd.readouterr().err
-    print(f"\nanother build's code already loaded, on stderr:\n{err.strip()}")
-    assert "FMU error: BallScrewPlant (build " in err and "is already loaded in this process from" in err
-    assert "rebuild the FMUs (python -m fmus.build)" in err
+    said = capfd.readouterr()
+    print(f"\nanother build's code already loaded, logged with logging off:\n{said.out.strip()}")
+    assert "BallScrewPlant (build " in said.out and "is already loaded in this process from" in said.out
+    assert "rebuild the FMUs (python -m fmus.build)" in said.out
+    assert "FMU error:" not in said.err  # not repeated on stderr (pythonfmu's library needs that)

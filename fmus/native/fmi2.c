@@ -8,7 +8,7 @@
 #include "slave.h"
 
 static const SlaveNames FMI2 = {
-    "Fmi2Slave", "fmi2", 1,
+    2, "Fmi2Slave", "fmi2", 1,
     {[M_SETUP] = "setup_experiment", [M_ENTER_INIT] = "enter_initialization_mode",
      [M_EXIT_INIT] = "exit_initialization_mode", [M_DO_STEP] = "do_step", [M_TERMINATE] = "terminate",
      [M_GET_REAL] = "get_real", [M_GET_INT] = "get_integer", [M_GET_BOOL] = "get_boolean",

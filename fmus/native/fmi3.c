@@ -8,7 +8,7 @@
 #include "slave.h"
 
 static const SlaveNames FMI3 = {
-    "Fmi3Slave", "fmi3", 0,
+    3, "Fmi3Slave", "fmi3", 0,
     {[M_SETUP] = "setup_experiment", [M_ENTER_INIT] = "enter_initialization_mode",
      [M_EXIT_INIT] = "exit_initialization_mode", [M_DO_STEP] = "do_step", [M_TERMINATE] = "terminate",
      [M_GET_REAL] = "get_float64", [M_GET_INT] = "get_int32", [M_GET_INT64] = "get_int64",

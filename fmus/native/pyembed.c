@@ -207,11 +207,16 @@ PyObject *pyembed_helpers(void) {
     return helpers;
 }
 
-char *pyembed_exception_text(void) {
+char *pyembed_exception_text(int *refusal) {
     PyObject *kind = NULL, *value = NULL, *tb = NULL;
     py.PyErr_Fetch(&kind, &value, &tb);
+    *refusal = 0;
     if (!kind) return strdup("unknown error (no Python exception was set)");
     py.PyErr_NormalizeException(&kind, &value, &tb);
+    PyObject *flag = py.PyObject_GetAttrString(kind, "load_refusal");
+    *refusal = flag && py.PyObject_IsTrue(flag) == 1;
+    if (flag) py.Py_DecRef(flag);
+    py.PyErr_Clear();
     char *text = NULL;
     PyObject *h = pyembed_helpers();
     PyObject *format = h ? py.PyDict_GetItemString(h, "exception_text") : NULL; /* borrowed */

@@ -75,8 +75,8 @@ int pyembed_ready(const char *resources, char *why, size_t why_size);
 PyObject *pyembed_helpers(void);
 
 /* The pending Python exception as text (and cleared): for an exception that names
- * itself a refusal to load (``load_refusal = True`` on its class) its message only,
- * otherwise the traceback. The caller frees the result with free(). GIL held. */
-char *pyembed_exception_text(void);
+ * itself a refusal to load (``load_refusal = True`` on its class; ``*refusal`` set) its
+ * message only, otherwise the traceback. The caller frees the result. GIL held. */
+char *pyembed_exception_text(int *refusal);
 
 #endif

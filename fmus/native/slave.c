@@ -119,9 +119,11 @@ static int drain(Slave *s) {
 
 /* The pending exception, logged with its traceback; returns ``status``. */
 static int exception(Slave *s, const char *where, int status) {
-    char *text = pyembed_exception_text();
-    char head[256];
-    snprintf(head, sizeof head, "%s: %s raised an exception:\n", s->instance, where);
+    int refusal;
+    char *text = pyembed_exception_text(&refusal);
+    char head[256] = "";
+    if (!refusal) /* a refusal to load says what and why itself */
+        snprintf(head, sizeof head, "%s: %s raised an exception:\n", s->instance, where);
     size_t size = strlen(head) + strlen(text) + 1;
     char *message = malloc(size);
     if (message) {
@@ -231,7 +233,7 @@ Slave *slave_create(const SlaveNames *names, const char *instance, const char *r
     int ok = found == 0 && bind(s) == 0;
     if (!ok && found != -2) {
         char where[64];
-        snprintf(where, sizeof where, "%sInstantiate", names->function_prefix);
+        snprintf(where, sizeof where, "%s", names->version == 2 ? "fmi2Instantiate" : "fmi3InstantiateCoSimulation");
         exception(s, where, ST_FATAL);
     }
     if (ok) drain(s); /* what the constructor logged (warnings) */

@@ -33,6 +33,7 @@ typedef enum {
 typedef enum { V_DOUBLE, V_INT32, V_INT64, V_INT_BOOL, V_BYTE_BOOL, V_STRING } ValueKind;
 
 typedef struct {
+    int version;                  /* 2 or 3 */
     const char *base_class;       /* the pythonfmu base class: "Fmi2Slave" or "Fmi3Slave" */
     const char *function_prefix;  /* for messages: "fmi2" or "fmi3" */
     int printf_messages;          /* the logger takes a printf format (FMI 2.0): "%" doubled in ours */
