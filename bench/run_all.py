@@ -14,7 +14,11 @@ machines are shared and noisy). Sections:
    plant's step, the estimator's output and update, the master's own overhead;
 4. hardware in the loop: the virtual rig in another process over loopback, cycle time
    and lateness percentiles;
-5. sweeps: 20 runs on 1 and 2 local workers; a Dask LocalCluster's overhead per run.
+5. sweeps: 20 runs on 1 and 2 local workers; a Dask LocalCluster's overhead per run;
+6. our FMU library against pythonfmu's, both built in this run (bench/bench_native.py):
+   the per-call table (get, set, do_step through each, and in process) and the
+   real-time factor of ``cosim run`` (22 s against 2 s of ABFO and ABFORO) through each,
+   FMI 2.0 and 3.0, and in process.
 """
 from __future__ import annotations
 
@@ -31,6 +35,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
 RESULTS = ROOT / "bench" / "results.json"
 
@@ -227,6 +232,15 @@ def sweeps(system: str) -> dict:
     return res
 
 
+def native_layers(repeats: int, quick: bool) -> dict:
+    import bench_native
+
+    with tempfile.TemporaryDirectory() as d:
+        systems = bench_native.build_systems(Path(d))
+        calls = bench_native.per_call(systems, rounds=3 if quick else 15, n=2000 if quick else 5000)
+        return {"per call us": calls, "rtf (cosim run, 22 s against 2 s)": bench_native.rtf(systems, repeats)}
+
+
 def machine() -> dict:
     import importlib.metadata as md
 
@@ -252,7 +266,8 @@ def main() -> int:
                      ("other masters", lambda: other_masters(args.system, repeats, span)),
                      ("per step", lambda: per_step(args.system, 2000 if args.quick else 10000)),
                      ("hil", lambda: hil(args.system, 2.0 if args.quick else 10.0)),
-                     ("sweeps", lambda: sweeps(args.system))):
+                     ("sweeps", lambda: sweeps(args.system)),
+                     ("native layers", lambda: native_layers(repeats, args.quick))):
         t0 = time.perf_counter()
         results[name] = fn()
         print(f"\n== {name} ({time.perf_counter() - t0:.0f} s)")

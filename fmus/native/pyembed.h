@@ -1,6 +1,6 @@
 /* The CPython API this library uses, reached through dlsym: the library never links
  * libpython, so it loads in any process, and one binary runs with any CPython 3.11+ (only
- * functions of the stable ABI are used). fmus/native/README.md says how Python is found.
+ * functions of the stable ABI are used). docs/fmus.md says how Python is found.
  */
 #ifndef BALLSCREW_PYEMBED_H
 #define BALLSCREW_PYEMBED_H
@@ -65,7 +65,7 @@ extern PyApi py;
 
 /* Make the interpreter usable from this library (once per process; thread-safe):
  * the process's own Python if it has one, else a CPython found as
- * fmus/native/README.md says, initialized here and never finalized. ``resources`` is
+ * docs/fmus.md says, initialized here and never finalized. ``resources`` is
  * the FMU's resources folder (for its python_runtime.txt). Returns 0, or -1 with a
  * message in ``why``. */
 int pyembed_ready(const char *resources, char *why, size_t why_size);

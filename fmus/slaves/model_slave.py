@@ -7,24 +7,26 @@ module). Unchanged, the file runs in the source tree against ``fmus.models``. Th
 FMI-independent part (load checks, errors, get/set, state) is :mod:`.core`, shared
 with the FMI 3.0 slave (model_slave3.py).
 
-Behaviour of pythonfmu 0.7.0's C++ layer that shapes this class (measured, see
-tests/test_fmus.py and DESIGN.md section 8):
+The class is the FMI 2.0 table (:data:`FMI`: pythonfmu's enums and variable classes)
+over :class:`.core.SlaveCore`, which holds everything, for both versions. On Linux the
+FMU's library is ours (fmus/native): a setter refused returns fmi2Error, an exception
+out of the slave is fmi2Error with its traceback logged, every warning and error reaches
+the host's logger whether logging is on or not. Where the build found no C compiler it
+is pythonfmu 0.7.0's (and always on Windows), whose behaviour shaped the rest (measured,
+tests/test_native.py):
 
-* A Python exception in any callback becomes fmi2Fatal (its repr is logged with status
-  fatal); after a second one the instance is corrupt and a later call (fmi2Terminate)
-  crashed the process. So nothing is raised after instantiation: the message is
-  logged with status error, the instance remembers it, and every later ``do_step``
-  logs it again and returns False, which the C++ layer turns into fmi2Discard. Setters
-  and ``exit_initialization_mode`` cannot return a status through pythonfmu (its C++
-  layer returns fmi2OK whenever the Python call returns): they log the error, return,
-  and the next fmi2DoStep is refused. A failure to load (:func:`.core.prepare`, the
-  isolation check) raises :class:`.core.LoadError`: fmi2Instantiate returns NULL.
-* Log messages reach the host only when it instantiates with ``loggingOn = fmi2True``
-  (or enables debug logging, with no categories or the message's category); otherwise
-  pythonfmu drops every message, errors included: load failures also go to stderr.
-  Messages are passed to the host's logger as printf formats, so a ``%`` is doubled.
-* fmi2Reset makes a new instance of this class (pythonfmu calls ``__init__`` again):
-  every variable back at its start value, as after fmi2Instantiate.
+* A Python exception in any callback becomes fmi2Fatal; after a second one the instance
+  is corrupt. So nothing is raised after instantiation: the message is logged with
+  status error, the instance remembers it, and every later ``do_step`` logs it again and
+  returns False (fmi2Discard). Its setters and ``exit_initialization_mode`` return
+  fmi2OK whenever the Python call returns. A failure to load (:func:`.core.prepare`,
+  the isolation check, the GUID check) raises :class:`.core.LoadError`:
+  fmi2Instantiate returns NULL.
+* It drops every message, errors included, unless the host instantiates with
+  ``loggingOn = fmi2True``: load failures also go to stderr under it.
+* Both libraries pass messages to the host's logger as printf formats: a ``%`` is doubled.
+* fmi2Reset makes a new instance of this class (``__init__`` again): every variable back
+  at its start value, as after fmi2Instantiate.
 * The FMU state is whatever Python object ``_get_fmu_state`` returns; here a JSON text of
   :meth:`ModelInstance.state` (every internal state, not only the registered variables;
   floats written with repr, so a round trip is exact).

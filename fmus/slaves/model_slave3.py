@@ -7,19 +7,14 @@ variables are the same, with the same value references (the index in
 adds the independent variable ``time`` (FMI 3.0 requires one), value reference
 ``len(variables)``, read here as the model's clock.
 
-Behaviour of pythonfmu3 0.3.4's C++ layer (read from its sources, checked by
-tests/test_fmi3.py) that shapes this class:
-
-* An exception in a callback becomes fmi3Fatal or fmi3Error: as for FMI 2.0, nothing
-  is raised after instantiation (errors are logged, the next step returns
-  fmi3Discard). Messages logged with ``debug=False`` reach the host's logger whether
-  logging is on or not, so load failures are not written to stderr here.
-* fmi3EnterInitializationMode drops the start time: the model is built at t = 0 and,
-  if the first fmi3DoStep starts elsewhere, built again there (outputs read before
-  that first step belong to t = 0).
-* fmi3Reset makes a new instance of this class, as for FMI 2.0.
-* The class is found by a regular expression over this file: the ``class`` line must
-  name ``Fmi3Slave`` literally.
+The class is the FMI 3.0 table (:data:`FMI`) over :class:`.core.SlaveCore`, as
+model_slave.py is FMI 2.0's. The library a Linux host loads is ours (fmus/native), or,
+where the build found no C compiler, pythonfmu3 0.3.4's, whose behaviour is pinned in
+tests/test_native.py: an exception becomes fmi3Fatal or fmi3Error, so nothing is
+raised after instantiation; its fmi3EnterInitializationMode drops the start time (the
+model is built at t = 0 and, if the first fmi3DoStep starts elsewhere, built again
+there: :meth:`.core.SlaveCore.do_step`). The class is found by a regular expression over
+this file: the ``class`` line must name ``Fmi3Slave`` literally.
 """
 from __future__ import annotations
 

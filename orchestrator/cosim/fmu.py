@@ -23,14 +23,15 @@ from __future__ import annotations
 import logging
 import shutil
 import tempfile
-from ctypes import byref
+from ctypes import addressof
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
 from .components import Component, VariableInfo
 from .errors import CosimError, FMIError, FMIUsageError, UsageError
 
-__all__ = ["FMUComponent", "FMU3Component", "FMURefs", "fmi_version"]
+__all__ = ["FMUComponent", "FMU3Component", "FMURefs", "FmiApi", "FMI2", "FMI3", "fmi_version"]
 
 log = logging.getLogger(__name__)
 
@@ -38,11 +39,16 @@ _OK, _WARNING, _DISCARD, _ERROR, _FATAL = range(5)
 
 
 class FMURefs:
-    """Value references of some variables, with the C arrays to pass them (made once)."""
+    """Value references of some variables, with the C arrays and call arguments to pass them (made once)."""
 
-    __slots__ = ("names", "real_pos", "int_pos", "real_vr", "real_val", "int_vr", "int_val", "n", "all_real")
+    __slots__ = ("names", "real_pos", "int_pos", "real_vr", "real_val", "int_vr", "int_val", "n", "all_real",
+                 "real_args", "int_args", "real_view", "real_pack")
 
-    def __init__(self, names: Sequence[str], vr: dict[str, int], types: dict[str, str]):
+    def __init__(self, names: Sequence[str], vr: dict[str, int], types: dict[str, str], component: int = 0,
+                 sized: bool = False):
+        import struct
+        from ctypes import c_size_t, c_void_p
+
         from fmpy.fmi2 import fmi2Integer, fmi2Real, fmi2ValueReference
 
         self.names = tuple(names)
@@ -58,10 +64,51 @@ class FMURefs:
         self.int_vr = (fmi2ValueReference * ni)(*(vr[self.names[i]] for i in self.int_pos))
         self.int_val = (fmi2Integer * ni)()
         self.all_real = ni == 0  # the common case: one fmi2GetReal/SetReal, no reordering
+        # the hot calls' arguments as ready C values, so ctypes converts nothing per call;
+        # FMI 3.0's getters and setters take the number of values too
+        c, n_real, n_int = c_void_p(component), c_size_t(nr), c_size_t(ni)
+        self.real_args = (c, self.real_vr, n_real, self.real_val) + ((n_real,) if sized else ())
+        self.int_args = (c, self.int_vr, n_int, self.int_val) + ((n_int,) if sized else ())
+        self.real_view = memoryview(self.real_val).cast("B").cast("d")  # .tolist(): the values in one C call
+        self.real_pack = struct.Struct(f"={nr}d")  # .pack_into(view, 0, *values): set them in one C call
 
 
 #: FMI 3.0 types as the master names them (FMI 2.0's): the exchange is in float64 and int32
 GENERIC_TYPES = {"Float64": "Real", "Int32": "Integer"}
+
+
+@dataclass(frozen=True)
+class FmiApi:
+    """What differs between FMI 2.0 and 3.0 for :class:`FMUComponent`: names and a few flags
+    (as fmpy's wrappers differ in tables, not in twin classes)."""
+
+    version: str
+    get_real: str
+    set_real: str
+    get_integer: str
+    set_integer: str
+    do_step: str
+    free_instance: str
+    instantiate: str
+    setup: str | None  # FMI 2.0's fmi2SetupExperiment; FMI 3.0 passes the times to EnterInitializationMode
+    get_state: str
+    set_state: str
+    free_state: str
+    serialize: str
+    deserialize: str
+    reset: str
+    integer_types: tuple[str, ...]
+    sized: bool  # getters and setters take nValues
+
+
+FMI2 = FmiApi("2.0", "fmi2GetReal", "fmi2SetReal", "fmi2GetInteger", "fmi2SetInteger", "fmi2DoStep",
+              "fmi2FreeInstance", "fmi2Instantiate", "fmi2SetupExperiment", "fmi2GetFMUstate", "fmi2SetFMUstate",
+              "fmi2FreeFMUstate", "fmi2SerializeFMUstate", "fmi2DeSerializeFMUstate", "fmi2Reset",
+              ("Integer", "Enumeration"), False)
+FMI3 = FmiApi("3.0", "fmi3GetFloat64", "fmi3SetFloat64", "fmi3GetInt32", "fmi3SetInt32", "fmi3DoStep",
+              "fmi3FreeInstance", "fmi3InstantiateCoSimulation", None, "fmi3GetFMUState", "fmi3SetFMUState",
+              "fmi3FreeFMUState", "fmi3SerializeFMUState", "fmi3DeserializeFMUState", "fmi3Reset", ("Integer",),
+              True)
 
 
 def fmi_version(path: str | Path) -> str:
@@ -79,7 +126,7 @@ def fmi_version(path: str | Path) -> str:
 
 
 class FMUComponent(Component):
-    """One instance of an FMU file (FMI 2.0 co-simulation; FMI 3.0: :class:`FMU3Component`).
+    """One instance of an FMU file: FMI 2.0 co-simulation, or 3.0 (:class:`FMU3Component`).
 
     Parameters
     ----------
@@ -89,7 +136,7 @@ class FMUComponent(Component):
         The ``.fmu`` file.
     """
 
-    FMI_VERSION = "2.0"
+    API: FmiApi = FMI2
 
     def __new__(cls, name: str, path: str | Path):
         if cls is FMUComponent and fmi_version(path).startswith("3."):
@@ -112,12 +159,12 @@ class FMUComponent(Component):
             md = read_model_description(str(self.path), validate=False)
         except Exception as exc:
             raise UsageError(f"{name}: {self.path} is not a readable FMU: {exc}") from None
-        if md.fmiVersion != self.FMI_VERSION or md.coSimulation is None:
-            raise UsageError(f"{name}: {self.path} is not an FMI {self.FMI_VERSION} co-simulation FMU "
+        if md.fmiVersion != self.API.version or md.coSimulation is None:
+            raise UsageError(f"{name}: {self.path} is not an FMI {self.API.version} co-simulation FMU "
                              f"(FMI {md.fmiVersion})")
         self.model_description = md
         self.model_identifier = md.coSimulation.modelIdentifier
-        _check_guid(self.path, md, name)
+        self.runs_python = _check_guid(self.path, md, name)  # one of ours: its calls need the GIL anyway
         # fmpy reads FMI 3.0's canGetAndSetFMUState / canSerializeFMUState into these too
         self.can_get_state = bool(md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate)
         deps = {u.variable.name: (None if u.dependencies is None else tuple(d.name for d in u.dependencies))
@@ -140,27 +187,58 @@ class FMUComponent(Component):
     def _open(self, md) -> None:
         """Extract, load and instantiate (logging on), and bind the hot C functions."""
         from fmpy import extract
-        from fmpy.fmi2 import FMU2Slave
 
         try:
             extract(str(self.path), self._dir)
-            self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(self._dir),
-                                  modelIdentifier=self.model_identifier, instanceName=self.name)
+            self._fmu = self._slave(md)
         except Exception as exc:  # fmpy raises plain Exception (no binary for this platform, ...)
             raise UsageError(f"{self.name}: {self.path.name} cannot be loaded here: {exc}") from None
-        self._callbacks = self._make_callbacks()
         n = len(self.messages)
         try:
-            self._fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+            self._instantiate()
         except Exception:
-            raise FMIError(self.name, "fmi2Instantiate", _FATAL, self._said(n),
+            raise FMIError(self.name, self.API.instantiate, _FATAL, self._said(n),
                            text=f"instantiating {self.path.name} failed") from None
         self._instantiated = True
-        dll = self._fmu.dll
         self._c = self._fmu.component
-        self._get_real, self._set_real = dll.fmi2GetReal, dll.fmi2SetReal
-        self._get_integer, self._set_integer = dll.fmi2GetInteger, dll.fmi2SetInteger
-        self._do_step = dll.fmi2DoStep
+        self._bind_hot_calls()
+
+    def _slave(self, md):
+        from fmpy.fmi2 import FMU2Slave
+
+        return FMU2Slave(guid=md.guid, unzipDirectory=str(self._dir), modelIdentifier=self.model_identifier,
+                         instanceName=self.name)
+
+    def _instantiate(self) -> None:
+        self._callbacks = self._make_callbacks()
+        self._fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+
+    def _bind_hot_calls(self) -> None:
+        """get/set/do_step as C calls with their arguments ready (FMURefs). For our FMUs
+        (they run Python, so every call takes the GIL) the call keeps the GIL instead of
+        releasing it and taking it back; other FMUs are called as fmpy calls them."""
+        import ctypes
+        from ctypes import c_double, c_int, c_void_p
+
+        api = self.API
+        loader = ctypes.PyDLL if self.runs_python else ctypes.CDLL
+        dll = loader(str(self._fmu.dll._name), handle=self._fmu.dll._handle)  # the loaded library, not again
+        self._get_real, self._set_real = getattr(dll, api.get_real), getattr(dll, api.set_real)
+        self._get_integer, self._set_integer = getattr(dll, api.get_integer), getattr(dll, api.set_integer)
+        for f in (self._get_real, self._set_real, self._get_integer, self._set_integer):
+            f.restype = c_int  # arguments: C values made once (no argtypes, nothing to convert)
+        self._do_step = getattr(dll, api.do_step)
+        self._do_step.restype = c_int
+        self._do_step.argtypes = (c_void_p, c_double, c_double, *self._step_types())
+        self._step_tail = self._step_arguments()
+
+    def _step_types(self) -> tuple:
+        from ctypes import c_int
+
+        return (c_int,)  # noSetFMUStatePriorToCurrentPoint
+
+    def _step_arguments(self) -> tuple:
+        return (1,)
 
     # -- logging -------------------------------------------------------------------
     def _make_callbacks(self):
@@ -170,7 +248,7 @@ class FMUComponent(Component):
         # Not fmpy.logging.addLoggerProxy: it formats the printf-style message in C, but
         # keeps the Python logger in one global, so with several instances every message
         # would go to the last one created. The message is taken as it comes instead;
-        # pythonfmu FMUs pass no format arguments, so only "%%" needs undoing.
+        # these FMUs pass no format arguments, so only "%%" needs undoing.
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(self._on_log)
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
@@ -178,7 +256,9 @@ class FMUComponent(Component):
         return cb
 
     def _on_log(self, env, instance_name, status, category, message) -> None:
-        text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
+        self._keep(status, category, message.decode("utf-8", "replace").replace("%%", "%") if message else "")
+
+    def _keep(self, status: int, category: bytes | None, text: str) -> None:
         cat = category.decode("utf-8", "replace") if category else None
         self.messages.append((status, cat, text))
         if status >= _ERROR:
@@ -217,47 +297,58 @@ class FMUComponent(Component):
         if status > _WARNING or self._errors != e:
             raise self._fail(function, status, n, detail=detail)
 
+    def _fmpy(self, c_name: str):
+        """fmpy's method for an FMI function ("fmi2SetReal" -> setReal, "fmi3GetFMUState" -> getFMUState)."""
+        name = c_name[4:]
+        return getattr(self._fmu, name[0].lower() + name[1:])
+
     # -- Component -------------------------------------------------------------------
     def set_start_values(self, values: dict[str, Any]) -> None:
         self.check_names(list(values), ("parameter", "input"))
+        api = self.API
         reals = {k: v for k, v in values.items() if self._types[k] == "Real"}
         ints = {k: v for k, v in values.items() if self._types[k] != "Real"}
         for k, v in ints.items():
-            if self._types[k] not in ("Integer", "Enumeration"):
+            if self._types[k] not in api.integer_types:
                 raise UsageError(f"{self.name}.{k} is a {self._types[k]}; only Real and Integer start values are set")
             if float(v) != int(float(v)):
                 raise UsageError(f"{self.name}.{k} is an integer; got {v}")
         if reals:
-            self._call("fmi2SetReal", self._fmu.setReal, [self._vr[k] for k in reals],
+            self._call(api.set_real, self._fmpy(api.set_real), [self._vr[k] for k in reals],
                        [float(v) for v in reals.values()], error=FMIUsageError)
         if ints:
-            self._call("fmi2SetInteger", self._fmu.setInteger, [self._vr[k] for k in ints],
+            self._call(api.set_integer, self._fmpy(api.set_integer), [self._vr[k] for k in ints],
                        [int(float(v)) for v in ints.values()], error=FMIUsageError)
 
     def initialize(self, start_time: float, stop_time: float | None) -> None:
-        self._call("fmi2SetupExperiment", self._fmu.setupExperiment, None, start_time, stop_time, error=FMIUsageError)
-        self._call("fmi2EnterInitializationMode", self._fmu.enterInitializationMode, error=FMIUsageError)
+        prefix = self.API.instantiate[:4]
+        if self.API.setup:
+            self._call(self.API.setup, self._fmu.setupExperiment, None, start_time, stop_time, error=FMIUsageError)
+            self._call(f"{prefix}EnterInitializationMode", self._fmu.enterInitializationMode, error=FMIUsageError)
+        else:
+            self._call(f"{prefix}EnterInitializationMode", self._fmu.enterInitializationMode, None, start_time,
+                       stop_time, error=FMIUsageError)
         self._initialized = True
-        self._call("fmi2ExitInitializationMode", self._fmu.exitInitializationMode, error=FMIUsageError)
+        self._call(f"{prefix}ExitInitializationMode", self._fmu.exitInitializationMode, error=FMIUsageError)
 
     def refs(self, names: Sequence[str]) -> FMURefs:
         self.check_names(names)
-        return FMURefs(names, self._vr, self._types)
+        return FMURefs(names, self._vr, self._types, self._c, self.API.sized)
 
     def get(self, refs: FMURefs) -> list[float]:
         n, e = len(self.messages), self._errors
         if refs.all_real:
-            status = self._get_real(self._c, refs.real_vr, refs.n, refs.real_val)
+            status = self._get_real(*refs.real_args)
             if status > _WARNING or self._errors != e:
-                raise self._fail("fmi2GetReal", status, n)
-            return refs.real_val[:]
+                raise self._fail(self.API.get_real, status, n)
+            return refs.real_view.tolist()
         out = [0.0] * refs.n
         if refs.real_pos:
-            self._check("fmi2GetReal", self._get_real(self._c, refs.real_vr, len(refs.real_pos), refs.real_val), n, e)
+            self._check(self.API.get_real, self._get_real(*refs.real_args), n, e)
             for i, x in zip(refs.real_pos, refs.real_val):
                 out[i] = x
         if refs.int_pos:
-            self._check("fmi2GetInteger", self._get_integer(self._c, refs.int_vr, len(refs.int_pos), refs.int_val), n, e)
+            self._check(self.API.get_integer, self._get_integer(*refs.int_args), n, e)
             for i, x in zip(refs.int_pos, refs.int_val):
                 out[i] = float(x)
         return out
@@ -265,61 +356,63 @@ class FMUComponent(Component):
     def set(self, refs: FMURefs, values: Sequence[float]) -> None:
         n, e = len(self.messages), self._errors
         if refs.all_real:
-            buf = refs.real_val
-            buf[:] = values
-            status = self._set_real(self._c, refs.real_vr, refs.n, buf)
+            refs.real_pack.pack_into(refs.real_view, 0, *values)
+            status = self._set_real(*refs.real_args)
             if status > _WARNING or self._errors != e:
-                raise self._fail("fmi2SetReal", status, n)
+                raise self._fail(self.API.set_real, status, n)
             return
         if refs.real_pos:
             buf = refs.real_val
             for k, i in enumerate(refs.real_pos):
                 buf[k] = values[i]
-            self._check("fmi2SetReal", self._set_real(self._c, refs.real_vr, len(refs.real_pos), buf), n, e)
+            self._check(self.API.set_real, self._set_real(*refs.real_args), n, e)
         if refs.int_pos:
             buf = refs.int_val
             for k, i in enumerate(refs.int_pos):
                 buf[k] = int(values[i])
-            self._check("fmi2SetInteger", self._set_integer(self._c, refs.int_vr, len(refs.int_pos), buf), n, e)
+            self._check(self.API.set_integer, self._set_integer(*refs.int_args), n, e)
 
     def do_step(self, t: float, dt: float) -> None:
         n, e = len(self.messages), self._errors
-        status = self._do_step(self._c, t, dt, 1)
+        status = self._do_step(self._c, t, dt, *self._step_tail)
         if status > _WARNING or self._errors != e:
-            raise self._fail("fmi2DoStep", status, n, detail=f"(t = {t:.9g} s, h = {dt:g} s)")
+            raise self._fail(self.API.do_step, status, n, detail=f"(t = {t:.9g} s, h = {dt:g} s)")
+        self._after_step(t, dt)
+
+    def _after_step(self, t: float, dt: float) -> None:
+        """FMI 3.0: a step may ask to terminate or return early."""
 
     # -- state -------------------------------------------------------------------------
     def get_state(self) -> bytes:
         """The FMU's complete state, serialized (bytes: can be stored, or loaded into another instance)."""
         if not self.can_get_state:
             raise CosimError(f"component {self.name!r} ({self.path.name}) cannot save its state")
-        state = self._call("fmi2GetFMUstate", self._fmu.getFMUstate)
+        api = self.API
+        state = self._call(api.get_state, self._fmpy(api.get_state))
         try:
-            return self._call("fmi2SerializeFMUstate", self._fmu.serializeFMUstate, state)
+            return self._call(api.serialize, self._fmpy(api.serialize), state)
         finally:
-            self._call("fmi2FreeFMUstate", self._fmu.freeFMUstate, state)
+            self._call(api.free_state, self._fmpy(api.free_state), state)
 
     def set_state(self, state: bytes) -> None:
         if not self.can_get_state:
             raise CosimError(f"component {self.name!r} ({self.path.name}) cannot restore a state")
-        handle = self._call("fmi2DeSerializeFMUstate", self._fmu.deSerializeFMUstate, bytes(state))
+        api = self.API
+        handle = self._call(api.deserialize, self._fmpy(api.deserialize), bytes(state))
         try:
-            self._call("fmi2SetFMUstate", self._fmu.setFMUstate, handle)
+            self._call(api.set_state, self._fmpy(api.set_state), handle)
         finally:
-            self._call("fmi2FreeFMUstate", self._fmu.freeFMUstate, handle)
+            self._call(api.free_state, self._fmpy(api.free_state), handle)
         self._initialized = True
 
     # -- reset -------------------------------------------------------------------------
     def reset(self) -> None:
-        """fmi2Reset: back to the instantiated state (every variable at its start value);
-        then :meth:`set_start_values` and :meth:`initialize` again."""
+        """fmi2Reset / fmi3Reset: back to the instantiated state (every variable at its start
+        value); then :meth:`set_start_values` and :meth:`initialize` again."""
         self._initialized = False
-        self._call("fmi2Reset", self._fmu.reset)
+        self._call(self.API.reset, self._fmu.reset)
 
     # -- clean-up ----------------------------------------------------------------------
-    def _free_instance(self, fmu) -> None:
-        fmu.fmi2FreeInstance(fmu.component)
-
     def close(self) -> None:
         """Terminate, free the instance, unload and remove the extracted files; safe to call twice."""
         fmu, self._fmu = self._fmu, None
@@ -332,7 +425,7 @@ class FMUComponent(Component):
                     pass
                 finally:
                     if self._instantiated:
-                        self._free_instance(fmu)
+                        getattr(fmu, self.API.free_instance)(fmu.component)
                     fmu.freeLibrary()
         finally:
             self._instantiated = self._initialized = False
@@ -355,159 +448,46 @@ class FMUComponent(Component):
 
 # -- FMI 3.0 ------------------------------------------------------------------------------
 class FMU3Component(FMUComponent):
-    """One instance of an FMI 3.0 co-simulation FMU file: the twin of :class:`FMUComponent`.
+    """An FMI 3.0 co-simulation FMU: :class:`FMUComponent` with FMI 3.0's table and the few
+    calls whose arguments differ (fmpy's ``FMU3Slave``, its logger, fmi3DoStep's out-arguments).
 
-    fmpy's ``FMU3Slave`` loads it; the hot calls go straight to ``fmi3GetFloat64`` /
-    ``fmi3SetFloat64`` / ``fmi3DoStep`` with the arrays of :meth:`refs`. The master sees
-    the same names, causalities and types as for FMI 2.0 (Float64 as "Real", Int32 as
-    "Integer"); the independent variable ``time`` is not exchanged. An FMI 3.0 logger
-    takes the message as it is (no printf format). The FMU runs in Step Mode without
-    event mode or early return; a step that asks to terminate or returns early is an
-    error here.
+    The master sees the same names, causalities and types as for FMI 2.0 (Float64 as
+    "Real", Int32 as "Integer"); the independent variable ``time`` is not exchanged. The
+    FMU runs in Step Mode without event mode or early return; a step that asks to
+    terminate or returns early is an error here.
     """
 
-    FMI_VERSION = "3.0"
+    API = FMI3
 
-    def _open(self, md) -> None:
-        from fmpy import extract
-        from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
+    def _slave(self, md):
+        from fmpy.fmi3 import FMU3Slave
 
-        try:
-            extract(str(self.path), self._dir)
-            self._fmu = FMU3Slave(guid=md.guid, unzipDirectory=str(self._dir),
-                                  modelIdentifier=self.model_identifier, instanceName=self.name)
-        except Exception as exc:  # fmpy raises plain Exception (no binary for this platform, ...)
-            raise UsageError(f"{self.name}: {self.path.name} cannot be loaded here: {exc}") from None
-        n = len(self.messages)
-        try:
-            self._fmu.instantiate(loggingOn=True, logMessage=self._on_log3)
-        except Exception:
-            raise FMIError(self.name, "fmi3InstantiateCoSimulation", _FATAL, self._said(n),
-                           text=f"instantiating {self.path.name} failed") from None
-        self._instantiated = True
-        dll = self._fmu.dll
-        self._c = self._fmu.component
-        self._get_real, self._set_real = dll.fmi3GetFloat64, dll.fmi3SetFloat64
-        self._get_integer, self._set_integer = dll.fmi3GetInt32, dll.fmi3SetInt32
-        self._do_step = dll.fmi3DoStep
-        # fmi3DoStep's out-arguments, made once
-        self._event, self._terminate, self._early = fmi3Boolean(), fmi3Boolean(), fmi3Boolean()
-        self._last = fmi3Float64()
-        self._step_out = (byref(self._event), byref(self._terminate), byref(self._early), byref(self._last))
+        return FMU3Slave(guid=md.guid, unzipDirectory=str(self._dir), modelIdentifier=self.model_identifier,
+                         instanceName=self.name)
+
+    def _instantiate(self) -> None:
+        self._fmu.instantiate(loggingOn=True, logMessage=self._on_log3)
 
     def _on_log3(self, env, status, category, message) -> None:
-        text = message.decode("utf-8", "replace") if message else ""
-        cat = category.decode("utf-8", "replace") if category else None
-        self.messages.append((status, cat, text))
-        if status >= _ERROR:
-            self._errors += 1
-        elif status == _WARNING:
-            log.warning("%s: %s", self.name, text)
+        self._keep(status, category, message.decode("utf-8", "replace") if message else "")  # not a printf format
 
-    # -- Component -------------------------------------------------------------------
-    def set_start_values(self, values) -> None:
-        self.check_names(list(values), ("parameter", "input"))
-        reals = {k: v for k, v in values.items() if self._types[k] == "Real"}
-        ints = {k: v for k, v in values.items() if self._types[k] != "Real"}
-        for k, v in ints.items():
-            if self._types[k] != "Integer":
-                raise UsageError(f"{self.name}.{k} is a {self._types[k]}; only Float64 and Int32 start values are set")
-            if float(v) != int(float(v)):
-                raise UsageError(f"{self.name}.{k} is an integer; got {v}")
-        if reals:
-            self._call("fmi3SetFloat64", self._fmu.setFloat64, [self._vr[k] for k in reals],
-                       [float(v) for v in reals.values()], error=FMIUsageError)
-        if ints:
-            self._call("fmi3SetInt32", self._fmu.setInt32, [self._vr[k] for k in ints],
-                       [int(float(v)) for v in ints.values()], error=FMIUsageError)
+    def _step_types(self) -> tuple:
+        from ctypes import c_bool, c_void_p
 
-    def initialize(self, start_time: float, stop_time: float | None) -> None:
-        self._call("fmi3EnterInitializationMode", self._fmu.enterInitializationMode, None, start_time, stop_time,
-                   error=FMIUsageError)
-        self._initialized = True
-        self._call("fmi3ExitInitializationMode", self._fmu.exitInitializationMode, error=FMIUsageError)
+        return (c_bool, c_void_p, c_void_p, c_void_p, c_void_p)
 
-    def refs(self, names: Sequence[str]) -> FMURefs:
-        self.check_names(names)
-        return FMURefs(names, self._vr, self._types)  # fmi3ValueReference, Float64, Int32: the same C types
+    def _step_arguments(self) -> tuple:
+        from fmpy.fmi3 import fmi3Boolean, fmi3Float64
 
-    def get(self, refs: FMURefs) -> list[float]:
-        n, e = len(self.messages), self._errors
-        if refs.all_real:
-            status = self._get_real(self._c, refs.real_vr, refs.n, refs.real_val, refs.n)
-            if status > _WARNING or self._errors != e:
-                raise self._fail("fmi3GetFloat64", status, n)
-            return refs.real_val[:]
-        out = [0.0] * refs.n
-        nr, ni = len(refs.real_pos), len(refs.int_pos)
-        if nr:
-            self._check("fmi3GetFloat64", self._get_real(self._c, refs.real_vr, nr, refs.real_val, nr), n, e)
-            for i, x in zip(refs.real_pos, refs.real_val):
-                out[i] = x
-        if ni:
-            self._check("fmi3GetInt32", self._get_integer(self._c, refs.int_vr, ni, refs.int_val, ni), n, e)
-            for i, x in zip(refs.int_pos, refs.int_val):
-                out[i] = float(x)
-        return out
+        self._event, self._terminate, self._early = fmi3Boolean(), fmi3Boolean(), fmi3Boolean()
+        self._last = fmi3Float64()
+        # noSetFMUStatePriorToCurrentPoint False: a state may be set back; then the out-arguments
+        return (False, *(addressof(x) for x in (self._event, self._terminate, self._early, self._last)))
 
-    def set(self, refs: FMURefs, values: Sequence[float]) -> None:
-        n, e = len(self.messages), self._errors
-        if refs.all_real:
-            buf = refs.real_val
-            buf[:] = values
-            status = self._set_real(self._c, refs.real_vr, refs.n, buf, refs.n)
-            if status > _WARNING or self._errors != e:
-                raise self._fail("fmi3SetFloat64", status, n)
-            return
-        nr, ni = len(refs.real_pos), len(refs.int_pos)
-        if nr:
-            buf = refs.real_val
-            for k, i in enumerate(refs.real_pos):
-                buf[k] = values[i]
-            self._check("fmi3SetFloat64", self._set_real(self._c, refs.real_vr, nr, buf, nr), n, e)
-        if ni:
-            buf = refs.int_val
-            for k, i in enumerate(refs.int_pos):
-                buf[k] = int(values[i])
-            self._check("fmi3SetInt32", self._set_integer(self._c, refs.int_vr, ni, buf, ni), n, e)
-
-    def do_step(self, t: float, dt: float) -> None:
-        n, e = len(self.messages), self._errors
-        status = self._do_step(self._c, t, dt, False, *self._step_out)  # False: a state may be set back
-        if status > _WARNING or self._errors != e:
-            raise self._fail("fmi3DoStep", status, n, detail=f"(t = {t:.9g} s, h = {dt:g} s)")
+    def _after_step(self, t: float, dt: float) -> None:
         if self._terminate.value or self._early.value:
             raise CosimError(f"{self.name}: fmi3DoStep(t = {t:.9g} s, h = {dt:g} s) "
                              f"{'asked to terminate' if self._terminate.value else 'returned early'}")
-
-    # -- state -------------------------------------------------------------------------
-    def get_state(self) -> bytes:
-        if not self.can_get_state:
-            raise CosimError(f"component {self.name!r} ({self.path.name}) cannot save its state")
-        state = self._call("fmi3GetFMUState", self._fmu.getFMUState)
-        try:
-            return self._call("fmi3SerializeFMUState", self._fmu.serializeFMUState, state)
-        finally:
-            self._call("fmi3FreeFMUState", self._fmu.freeFMUState, state)
-
-    def set_state(self, state: bytes) -> None:
-        if not self.can_get_state:
-            raise CosimError(f"component {self.name!r} ({self.path.name}) cannot restore a state")
-        handle = self._call("fmi3DeserializeFMUState", self._fmu.deserializeFMUState, bytes(state))
-        try:
-            self._call("fmi3SetFMUState", self._fmu.setFMUState, handle)
-        finally:
-            self._call("fmi3FreeFMUState", self._fmu.freeFMUState, handle)
-        self._initialized = True
-
-    # -- reset and clean-up ------------------------------------------------------------
-    def reset(self) -> None:
-        """fmi3Reset: back to the instantiated state; then start values and initialize again."""
-        self._initialized = False
-        self._call("fmi3Reset", self._fmu.reset)
-
-    def _free_instance(self, fmu) -> None:
-        fmu.fmi3FreeInstance(fmu.component)
 
 
 def _start(v) -> Any:
@@ -523,9 +503,10 @@ def _start(v) -> Any:
     return v.start
 
 
-def _check_guid(path: Path, md, name: str) -> None:
+def _check_guid(path: Path, md, name: str) -> bool:
     """Our FMUs record the GUID their code was built with: a modelDescription that does not
-    match it belongs to another build (an archive put together from two)."""
+    match it belongs to another build (an archive put together from two). True for one of
+    ours (it runs Python)."""
     import json
     import zipfile
 
@@ -533,8 +514,9 @@ def _check_guid(path: Path, md, name: str) -> None:
         with zipfile.ZipFile(path) as z:
             built = json.loads(z.read("resources/build_info.json")).get("guid")
     except (KeyError, ValueError, OSError, zipfile.BadZipFile):
-        return  # not one of ours: nothing recorded to check against
+        return False  # not one of ours: nothing recorded to check against
     token = md.guid if md.fmiVersion.startswith("2") else getattr(md, "instantiationToken", md.guid)
     if built and token != built:
         raise UsageError(f"{name}: {path.name}'s modelDescription has the GUID {token}, but its code was built "
                          f"with {built}: the FMU mixes two builds; rebuild it (cosim build --force)")
+    return True
