@@ -1,7 +1,7 @@
 """The exit soak: a plain C host (tests/fmi_host.c) that frees, unloads and returns from
 main, run many times against our library and pythonfmu's, FMI 2.0 and 3.0.
 
-    python bench/soak_native.py [--runs 100]
+    python bench/soak_native.py [--runs 100] [--theirs-runs 20]
 
 Per configuration (1, 2 or 3 FMUs; instances freed, with or without dlclose; leaving by
 return from main or by exit()) it counts the runs that did not exit 0, and then runs the
@@ -77,10 +77,11 @@ def soak(host: Path, version: int, folders: dict[str, Path], theirs: bool, runs:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=100)
+    ap.add_argument("--runs", type=int, default=100, help="runs of each configuration with our library")
+    ap.add_argument("--theirs-runs", type=int, default=20, help="the same with pythonfmu's library")
     args = ap.parse_args(argv)
     cc = shutil.which("cc") or shutil.which("gcc")
-    results = {"runs": args.runs, "load_average_before": os.getloadavg()}
+    results = {"runs": args.runs, "theirs_runs": args.theirs_runs, "load_average_before": os.getloadavg()}
     with tempfile.TemporaryDirectory() as d:
         host = Path(d) / "fmi_host"
         subprocess.run([cc, "-O1", "-o", str(host), str(ROOT / "tests" / "fmi_host.c"), "-ldl"], check=True)
@@ -88,7 +89,7 @@ def main(argv=None) -> int:
             for theirs in (False, True):
                 name = f"{'pythonfmu' if theirs else 'ours'} FMI {version}"
                 folders = build(Path(d) / name.replace(" ", "_"), version, theirs)
-                results[name] = soak(host, version, folders, theirs, args.runs)
+                results[name] = soak(host, version, folders, theirs, args.theirs_runs if theirs else args.runs)
                 print(name, json.dumps(results[name], indent=1))
                 sys.stdout.flush()
     results["load_average_after"] = os.getloadavg()

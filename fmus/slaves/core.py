@@ -343,6 +343,8 @@ class SlaveCore:
         self.integers = frozenset(i for i, k in enumerate(self.kinds) if k == "Integer")
         self.time_vr = len(self.kinds) if self.fmi.version == 3 else None  # FMI 3.0's independent variable
         self._checked: dict[str, set] = {"Real": set(), "Integer": set()}  # value-reference tuples seen valid
+        self._reals_ok = self._checked["Real"]
+        self._get_many, self._set_many = self.instance.get_many, self.instance.set_many  # the hot paths
 
     def log(self, msg, status=None, category=None, debug=None):
         status = self.fmi.status[OK] if status is None else status
@@ -381,9 +383,9 @@ class SlaveCore:
     def get_reals(self, vrs):
         """get_real / get_float64. The fast path: a tuple already seen valid (our library
         passes the same tuple for the same value references); else every check."""
-        if vrs.__class__ is tuple and vrs in self._checked["Real"]:
+        if vrs.__class__ is tuple and vrs in self._reals_ok:
             try:
-                return self.instance.get_many(vrs)
+                return self._get_many(vrs)
             except Exception:  # say which one, below
                 pass
         if self.time_vr is not None and self.time_vr in vrs:
@@ -395,9 +397,9 @@ class SlaveCore:
         return self._get(self.integers, "Integer", vrs, 0, int)
 
     def set_reals(self, vrs, values):
-        if vrs.__class__ is tuple and vrs in self._checked["Real"]:
+        if vrs.__class__ is tuple and vrs in self._reals_ok:
             try:
-                self.instance.set_many(vrs, values)
+                self._set_many(vrs, values)
                 return
             except Exception:  # say which one, below
                 pass
@@ -472,8 +474,8 @@ class SlaveCore:
             self.log(f"{self.modelName}: step at t = {current_time!r} s refused after an earlier error: "
                      f"{self.error}", self.fmi.status[ERROR])
             return False
-        model = self.instance.model
-        if self.fmi.version == 3 and not self.stepped and model is not None and current_time != model.t:
+        if not self.stepped and self.time_vr is not None and self.instance.model is not None \
+                and current_time != self.instance.model.t:
             self.start_time = float(current_time)  # pythonfmu3's library does not pass the start time on
             self.exit_initialization_mode()
             if self.error is not None:
