@@ -3,9 +3,9 @@ main, run many times against our library and pythonfmu's, FMI 2.0 and 3.0.
 
     python bench/soak_native.py [--runs 100] [--theirs-runs 20]
 
-Per configuration (1, 2 or 3 FMUs; instances freed, with or without dlclose; leaving by
-return from main or by exit()) it counts the runs that did not exit 0, and then runs the
-load-instantiate-free-unload cycle 20 times in one process. The suite runs each of our
+Per configuration (1, 2 or 3 FMUs, instances freed, with or without dlclose, leaving by
+return from main; and 3 FMUs leaving by exit()) it counts the runs that did not exit 0,
+and then runs the load-instantiate-free-unload cycle 20 times in one process. The suite runs each of our
 configurations twice (tests/test_native.py; COSIM_NATIVE_RUNS=100 for the full count).
 pythonfmu's library needs libpython preloaded and numpy on PYTHONPATH in a C host; ours
 is told the Python to run (COSIM_FMU_PYTHON).
@@ -60,15 +60,15 @@ def environment(theirs: bool) -> dict[str, str]:
 def soak(host: Path, version: int, folders: dict[str, Path], theirs: bool, runs: int) -> dict:
     env = environment(theirs)
     table = {}
-    for n in (1, 2, 3):
-        for flags in ([], ["--dlclose"], ["--exit"], ["--dlclose", "--exit"]):
-            args = [str(host), str(version), "run", *flags, *(str(folders[k]) for k in FMUS[:n])]
-            codes: dict[int, int] = {}
-            for _ in range(runs):
-                code = subprocess.run(args, env=env, capture_output=True, timeout=300).returncode
-                codes[code] = codes.get(code, 0) + 1
-            how = " ".join(f.lstrip("-") for f in flags) or "kept, return"
-            table[f"{n} FMU(s), {how}"] = {"not 0": runs - codes.get(0, 0), "exit codes": codes}
+    configurations = [(n, flags) for n in (1, 2, 3) for flags in ([], ["--dlclose"])] + [(3, ["--exit"])]
+    for n, flags in configurations:
+        args = [str(host), str(version), "run", *flags, *(str(folders[k]) for k in FMUS[:n])]
+        codes: dict[int, int] = {}
+        for _ in range(runs):
+            code = subprocess.run(args, env=env, capture_output=True, timeout=300).returncode
+            codes[code] = codes.get(code, 0) + 1
+        how = " ".join(f.lstrip("-") for f in flags) or "kept, return"
+        table[f"{n} FMU(s), {how}"] = {"not 0": runs - codes.get(0, 0), "exit codes": codes}
     reload = subprocess.run([str(host), str(version), "reload", "20", str(folders["BallScrewPlant"])], env=env,
                             capture_output=True, text=True, timeout=600)
     table["20 load/free/unload cycles in one process"] = {"exit code": reload.returncode}

@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import shutil
 import tempfile
-from ctypes import addressof
+from ctypes import c_double
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -218,7 +218,7 @@ class FMUComponent(Component):
         (they run Python, so every call takes the GIL) the call keeps the GIL instead of
         releasing it and taking it back; other FMUs are called as fmpy calls them."""
         import ctypes
-        from ctypes import c_double, c_int, c_void_p
+        from ctypes import c_int, c_void_p
 
         api = self.API
         loader = ctypes.PyDLL if self.runs_python else ctypes.CDLL
@@ -228,17 +228,14 @@ class FMUComponent(Component):
         for f in (self._get_real, self._set_real, self._get_integer, self._set_integer):
             f.restype = c_int  # arguments: C values made once (no argtypes, nothing to convert)
         self._do_step = getattr(dll, api.do_step)
-        self._do_step.restype = c_int
-        self._do_step.argtypes = (c_void_p, c_double, c_double, *self._step_types())
+        self._do_step.restype = c_int  # no argtypes either: the instance and the tail made once,
+        self._step_head = c_void_p(self._c)  # the two times as c_double per call
         self._step_tail = self._step_arguments()
 
-    def _step_types(self) -> tuple:
+    def _step_arguments(self) -> tuple:
         from ctypes import c_int
 
-        return (c_int,)  # noSetFMUStatePriorToCurrentPoint
-
-    def _step_arguments(self) -> tuple:
-        return (1,)
+        return (c_int(1),)  # noSetFMUStatePriorToCurrentPoint
 
     # -- logging -------------------------------------------------------------------
     def _make_callbacks(self):
@@ -374,7 +371,7 @@ class FMUComponent(Component):
 
     def do_step(self, t: float, dt: float) -> None:
         n, e = len(self.messages), self._errors
-        status = self._do_step(self._c, t, dt, *self._step_tail)
+        status = self._do_step(self._step_head, c_double(t), c_double(dt), *self._step_tail)
         if status > _WARNING or self._errors != e:
             raise self._fail(self.API.do_step, status, n, detail=f"(t = {t:.9g} s, h = {dt:g} s)")
         self._after_step(t, dt)
@@ -471,18 +468,15 @@ class FMU3Component(FMUComponent):
     def _on_log3(self, env, status, category, message) -> None:
         self._keep(status, category, message.decode("utf-8", "replace") if message else "")  # not a printf format
 
-    def _step_types(self) -> tuple:
-        from ctypes import c_bool, c_void_p
-
-        return (c_bool, c_void_p, c_void_p, c_void_p, c_void_p)
-
     def _step_arguments(self) -> tuple:
+        from ctypes import c_bool, pointer
+
         from fmpy.fmi3 import fmi3Boolean, fmi3Float64
 
         self._event, self._terminate, self._early = fmi3Boolean(), fmi3Boolean(), fmi3Boolean()
         self._last = fmi3Float64()
         # noSetFMUStatePriorToCurrentPoint False: a state may be set back; then the out-arguments
-        return (False, *(addressof(x) for x in (self._event, self._terminate, self._early, self._last)))
+        return (c_bool(False), *(pointer(x) for x in (self._event, self._terminate, self._early, self._last)))
 
     def _after_step(self, t: float, dt: float) -> None:
         if self._terminate.value or self._early.value:
