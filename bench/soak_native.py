@@ -69,6 +69,8 @@ def soak(host: Path, version: int, folders: dict[str, Path], theirs: bool, runs:
             codes[code] = codes.get(code, 0) + 1
         how = " ".join(f.lstrip("-") for f in flags) or "kept, return"
         table[f"{n} FMU(s), {how}"] = {"not 0": runs - codes.get(0, 0), "exit codes": codes}
+        print(f"  FMI {version} {'pythonfmu' if theirs else 'ours'}, {n} FMU(s), {how}: {runs - codes.get(0, 0)} of "
+              f"{runs} runs did not exit 0 {codes}", flush=True)
     reload = subprocess.run([str(host), str(version), "reload", "20", str(folders["BallScrewPlant"])], env=env,
                             capture_output=True, text=True, timeout=600)
     table["20 load/free/unload cycles in one process"] = {"exit code": reload.returncode}
