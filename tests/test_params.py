@@ -96,3 +96,39 @@ def test_nested_parameters_are_named_as_the_caller_named_them():
         EstimatorParams.from_flat(dob_order=2)
     with pytest.raises(ParameterError, match=r"PlantParams.velocity_bandwidth = -1 rad/s is out of range"):
         PlantParams.from_flat(velocity_bandwidth=-1.0)
+
+
+def test_the_controller_and_the_estimator_share_one_nominal_record():
+    """One NominalParams is what both are told: set once, read by both (flat names unchanged)."""
+    from fmus.models import BacksteppingController, ControllerParams, DekfRnnEstimator, EstimatorParams
+    from fmus.models.nominal import NominalParams
+
+    nominal = NominalParams(J=0.3, friction=LuGreParams(T_c=0.09))
+    ctrl = BacksteppingController(ControllerParams(nominal=nominal))
+    est = DekfRnnEstimator(EstimatorParams(nominal=nominal))
+    assert ctrl.params.nominal.J == est.dob.J == 0.3 and ctrl.h(0.056) == pytest.approx(0.056 / (0.09 + 0.02 / math.e))
+    assert ControllerParams.from_flat(J=0.3, T_c=0.09).nominal == nominal
+    assert EstimatorParams.from_flat(J=0.3).nominal.J == 0.3
+    # the estimator takes J only: the nominal friction is no parameter of it
+    assert "J" in EstimatorParams.flat_params() and "T_c" not in EstimatorParams.flat_params()
+    ctrl_names = list(ControllerParams.flat_params())
+    assert ctrl_names[ctrl_names.index("J"):ctrl_names.index("J") + 7] == [
+        "J", "T_c", "T_s", "q_dot_s", "sigma_0", "sigma_1", "sigma_2"]
+
+
+def test_a_group_exposes_only_the_fields_it_names():
+    import dataclasses
+
+    from fmus.models.params import Params, group
+
+    with pytest.raises(TypeError, match="no field 'T_x'"):
+        group(LuGreParams, only=("T_x",))
+
+    @dataclasses.dataclass(frozen=True)
+    class Outer(Params):
+        f: LuGreParams = group(LuGreParams, prefix="f_", only=("T_c", "sigma_2"))
+
+    assert list(Outer.flat_params()) == ["f_T_c", "f_sigma_2"]
+    assert Outer.from_flat(f_T_c=0.05).f == LuGreParams(T_c=0.05)
+    with pytest.raises(ParameterError, match="no parameter f_T_s"):
+        Outer.from_flat(f_T_s=0.2)

@@ -53,9 +53,10 @@ from __future__ import annotations
 import dataclasses
 from typing import NamedTuple
 
-from .paper import K_AMP, K_T, V_MAX, inertia
+from .paper import K_AMP, K_T, V_MAX
 from .contract import Input, Model, Output
-from .friction import LuGre, LuGreParams, phi1
+from .friction import LuGre, phi1
+from .nominal import NominalParams
 from .params import Params, group, param
 
 __all__ = ["ControllerParams", "BacksteppingController", "LawTerms", "AB", "ABFO", "ABFORO", "ORACLE"]
@@ -71,9 +72,8 @@ class ControllerParams(Params):
     oracle_form: int = param(COMBINED, "1", "oracle: 0 = the ABFORO law with the true model and T_d_ff; "
                              "1 = z_ff in place of the observers, no injection, no adaptation (former oracle)",
                              ge=0, le=1, integer=True)
-    # nominal model (what the controller is told; defaults: paper Table 1, sigma_2 ours)
-    J: float = inertia("nominal inertia")
-    nominal: LuGreParams = group(LuGreParams, describe="nominal {} (in h and the initial estimates)")
+    # the nominal model: what the controller is told (flat names J, T_c, ..., sigma_2)
+    nominal: NominalParams = group(NominalParams)
     # gains
     k_1: float = param(20.0, "1/s", "back-stepping gain of step 1", gt=0.0, tunable=True)
     k_2: float = param(40.0, "1/s", "back-stepping gain of step 2", gt=0.0, tunable=True)
@@ -102,15 +102,15 @@ class ControllerParams(Params):
     # derived nominal values -------------------------------------------------
     @property
     def alpha0_nominal(self) -> float:
-        return self.nominal.sigma_0
+        return self.nominal.friction.sigma_0
 
     @property
     def alpha3_nominal(self) -> float:
-        return self.nominal.sigma_0 * self.nominal.sigma_1
+        return self.nominal.friction.sigma_0 * self.nominal.friction.sigma_1
 
     @property
     def alpha4_nominal(self) -> float:
-        return self.nominal.sigma_1 + self.nominal.sigma_2
+        return self.nominal.friction.sigma_1 + self.nominal.friction.sigma_2
 
     def initial_estimates(self) -> tuple[float, float, float]:
         a0 = self.alpha0_hat_0 if self.alpha0_hat_0 >= 0 else self.alpha0_nominal
@@ -118,7 +118,7 @@ class ControllerParams(Params):
         if self.alpha4_hat_0 >= 0:
             a4 = self.alpha4_hat_0
         else:
-            a4 = self.nominal.sigma_2 if self.mode == AB else self.alpha4_nominal
+            a4 = self.nominal.friction.sigma_2 if self.mode == AB else self.alpha4_nominal
         return a0, a3, a4
 
     def bounds(self) -> dict[str, tuple[float, float]]:
@@ -188,7 +188,7 @@ class BacksteppingController(Model):
 
     def _reset(self) -> None:
         p = self.params
-        self._nominal = LuGre(p.nominal)
+        self._nominal = LuGre(p.nominal.friction)
         self._bounds = p.bounds()
         self._alpha_0 = p.initial_estimates()
         self.z0_hat, self.z1_hat = p.z0_hat_0, p.z1_hat_0
@@ -243,7 +243,7 @@ class BacksteppingController(Model):
         y_2 = q_dot - a_1
         a_1_dot = q_d_ddot - p.k_1 * (q_dot - q_d_dot)
         h = self.h(q_dot)
-        u_bs = p.J * (-y_1 - p.k_2 * y_2 + a_1_dot)
+        u_bs = p.nominal.J * (-y_1 - p.k_2 * y_2 + a_1_dot)
         z0n, z1n = self.z0_hat, self.z1_hat
         if p.mode == ORACLE and p.oracle_form == STATE_FEED_FORWARD:
             terms = (p.alpha0_nominal * z_ff, -p.alpha3_nominal * h * z_ff, p.alpha4_nominal * q_dot)
@@ -258,7 +258,7 @@ class BacksteppingController(Model):
     def _observers(self, q_dot: float, y_2: float, h: float, dt: float) -> tuple[float, float]:
         """Both observers advanced exactly over dt with q', y_2 and h held (eqs. 13, 14, 37, 38)."""
         p = self.params
-        r = p.nominal.sigma_0 * h           # decay rate sigma_0 h, 1/s
+        r = p.nominal.friction.sigma_0 * h  # decay rate sigma_0 h, 1/s
         f = dt * phi1(r * dt)               # integral of exp(-r s) over the step
         eta_0, eta_1 = self.eta(y_2, h)
         z0 = self.z0_hat + (q_dot + eta_0 - r * self.z0_hat) * f
@@ -267,13 +267,13 @@ class BacksteppingController(Model):
 
     def eta(self, y_2: float, h: float) -> tuple[float, float]:
         """The observers' injection terms (eta_0, eta_1), eqs. 37-38."""
-        J = self.params.J
+        J = self.params.nominal.J
         return -y_2 / J, y_2 * h / J        # eta_0 = -y_2 / J, eta_1 = y_2 h / J
 
     def rates(self, x, law: LawTerms) -> dict[str, float]:
         """Right-hand sides of the adaptive laws at the current sample (eqs. 34-36, 39)."""
         p = self.params
-        J, y_2, h = p.J, law.y_2, law.h
+        J, y_2, h = p.nominal.J, law.y_2, law.h
         return {
             "alpha0_hat": -(p.gamma_0 / J) * y_2 * self.z0_hat,       # eq. 34
             "alpha3_hat": (p.gamma_3 / J) * y_2 * h * self.z1_hat,    # eq. 35

@@ -42,9 +42,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from .paper import inertia
 from .contract import Input, Model, Output
 from .dob import DisturbanceObserver, DobParams
+from .nominal import NominalParams
 from .errors import InputError, ParameterError
 from .params import Params, group, param
 from .projection import ForgettingRls
@@ -79,7 +79,7 @@ class EstimatorParams(Params):
 
     network: RnnParams = group(RnnParams, default=RnnParams(n_inputs=2, R=1e-2, init_scale=0.02),
                                ranges={"n_inputs": {"ge": 2, "le": 2}})
-    J: float = inertia("inertia in the disturbance observer")
+    nominal: NominalParams = group(NominalParams, only=("J",), describe="{} (in the disturbance observer)")
     dob: DobParams = group(DobParams, prefix="dob_", default=DobParams(omega=20.0))
     q_dot_scale: float = param(0.1, "rad/s", "network input q_dot / q_dot_scale", gt=0.0)
     q_scale: float = param(0.1, "rad", "network input q / q_scale", gt=0.0)
@@ -131,7 +131,7 @@ class DekfRnnEstimator(Model):
         T = self.nominal_step
         self.learner = RnnDekfLearner(p.network)
         self.learner.learning = bool(p.learning)
-        self.dob = DisturbanceObserver(p.dob, T, J=p.J, extra=2 + 3)  # + the network's inputs and the regressors
+        self.dob = DisturbanceObserver(p.dob, T, J=p.nominal.J, extra=2 + 3)  # + the network's inputs and the regressors
         self.projection = ForgettingRls(3, math.exp(-T / p.projection_memory), p.projection_p0)
         self.started = False
         self.innovation = 0.0

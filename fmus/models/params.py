@@ -3,7 +3,8 @@
 A params class is a frozen dataclass whose fields are declared with :func:`param` (a
 number with its unit, meaning and range) or :func:`group` (a nested record, e.g. the
 plant's friction, actuator and encoder). The metadata is the single source for
-validation, for the FMU variable tables and for the README's tables.
+validation, for the FMU variable tables and for the parameter tables of docs/models.md
+(tests/test_docs.py checks them).
 
 Outside a model, parameters have flat names (the FMI variables, ``cosim --set
 plant.T_c=...``): a nested record's fields appear under their own names, or under a
@@ -66,6 +67,7 @@ class _Group:
     names: Mapping[str, str]
     describe: str  # "{}" or e.g. "nominal {}": how the record's descriptions read here
     ranges: Mapping[str, Mapping[str, Any]]  # narrower bounds here (the owner checks them)
+    only: tuple[str, ...] | None  # the record's fields that are parameters here (None: all)
 
     def flat_name(self, field: str) -> str:
         return self.names.get(field, self.prefix + field)
@@ -97,16 +99,22 @@ def param(default: float, unit: str, description: str, *, tunable: bool = False,
 
 
 def group(record: type, *, prefix: str = "", names: Mapping[str, str] | None = None, describe: str = "{}",
-          default: Any = None, ranges: Mapping[str, Mapping[str, Any]] | None = None) -> Any:
+          default: Any = None, ranges: Mapping[str, Mapping[str, Any]] | None = None,
+          only: tuple[str, ...] | None = None) -> Any:
     """Declare a field that is a nested params record (default: ``default`` or the
     record's own defaults).
 
     Its fields get the flat names ``prefix + field``, or ``names[field]`` where given;
     ``describe`` formats their descriptions (e.g. ``"nominal {}"``); ``ranges`` states
     narrower bounds for some fields (e.g. ``{"n_inputs": {"ge": 2, "le": 2}}``), which
-    the owning record must check in its ``_check_relations``.
+    the owning record must check in its ``_check_relations``; ``only`` names the fields
+    that are parameters here (e.g. the estimator takes ``J`` of the nominal model and not
+    its friction: the others keep their defaults and are not part of the flat names).
     """
-    meta = _Group(record, prefix, dict(names or {}), describe, dict(ranges or {}))
+    fields = {f.name for f in dataclasses.fields(record)}
+    if only is not None and not set(only) <= fields:
+        raise TypeError(f"group({record.__name__}, only=...): no field {sorted(set(only) - fields)[0]!r}")
+    meta = _Group(record, prefix, dict(names or {}), describe, dict(ranges or {}), None if only is None else tuple(only))
     factory = record if default is None else (lambda: default)
     return dataclasses.field(default_factory=factory, metadata={"group": meta})
 
@@ -178,11 +186,13 @@ class Params:
         return type(self).from_flat({**self.flat(), **changes})
 
 
-def _flatten(cls: type, path: tuple[str, ...], rename, respec) -> list[FlatParam]:
-    """The FlatParams of cls's fields: rename(field) and respec(field, spec) say how an
-    enclosing group presents them."""
+def _flatten(cls: type, path: tuple[str, ...], rename, respec, only=None) -> list[FlatParam]:
+    """The FlatParams of cls's fields (those in ``only``, if given): rename(field) and
+    respec(field, spec) say how an enclosing group presents them."""
     out = []
     for f in dataclasses.fields(cls):
+        if only is not None and f.name not in only:
+            continue
         if "spec" in f.metadata:
             out.append(FlatParam(rename(f.name), path + (f.name,), f.default, respec(f.name, f.metadata["spec"])))
         elif "group" in f.metadata:
@@ -190,7 +200,7 @@ def _flatten(cls: type, path: tuple[str, ...], rename, respec) -> list[FlatParam
             out += _flatten(g.record, path + (f.name,),
                             lambda name, g=g, outer=rename: outer(g.flat_name(name)),
                             lambda name, spec, g=g, outer=rename, outer_spec=respec:
-                                outer_spec(g.flat_name(name), g.spec(name, spec)))
+                                outer_spec(g.flat_name(name), g.spec(name, spec)), g.only)
     return out
 
 
