@@ -68,7 +68,7 @@ def references():
 
 @pytest.mark.parametrize("name", PROFILES)
 def test_open_loop_matches_radau(name, references):
-    # default sub-stepping (0.1 ms) over 2 s; required: position error below 1e-6 rad.
+    # default sub-stepping (0.1 ms) over 2 s; required: position error below 1e-7 rad.
     # Measured: q 1.3e-8 / 3.1e-9 / 1.5e-8 rad, q_dot <= 6e-8 rad/s, z <= 2e-9 rad.
     out = simulate(IDEAL, PROFILES[name], 2000)
     ref = references[name]
@@ -86,6 +86,29 @@ def test_error_converges_at_second_order(references):
                             - ref[:, 0])) for h in steps]
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     assert np.all(orders > 1.8), (errors, orders)
+
+
+def test_the_plants_step_is_the_pure_substep():
+    # BallScrewPlant advances through fmus.models.plant.integrate / substep, pure functions of
+    # the state: called from outside with the plant's state and parameters they give the
+    # plant's next state bit for bit, twice the same, and leave the plant as it was
+    from fmus.models.friction import LuGre
+    from fmus.models.plant import integrate, substep
+
+    pp = IDEAL.replace(ripple_amplitude=0.02, load_torque=0.05, load_time=0.0105, J_load=0.01)
+    plant = BallScrewPlant(pp, step=DT)
+    for k in range(10):
+        advance(plant, 0.3)
+    f, J, t = LuGre(pp.true_friction(plant.t + 0.5 * DT)), pp.J + pp.J_load, plant.t
+    start = (plant.q, plant.q_dot, plant.z)
+    expected = integrate(*start, 0.3, DT, f, J, pp.disturbance.torque, t, pp.max_substep)
+    assert expected == integrate(*start, 0.3, DT, f, J, pp.disturbance.torque, t, pp.max_substep)
+    assert (plant.q, plant.q_dot, plant.z) == start
+    advance(plant, 0.3)
+    assert (plant.q, plant.q_dot, plant.z) == expected[:3]
+    # a constant T_d is the function that returns it; T_d enters the momentum as the midpoint value
+    x = (1e-3, 0.05, 1e-4, 0.2, 1e-4, f, J)
+    assert substep(*x, 0.01) == substep(*x, lambda t, q: 0.01) and substep(*x, 0.01)[3] == 0.01
 
 
 def test_ripple_disturbance_matches_radau():
@@ -285,3 +308,20 @@ def test_T_d_ahead_is_the_mean_disturbance_of_the_coming_step():
     assert ahead == pytest.approx(sol.y[3, -1] / DT, abs=2e-6)  # N.m; the load step falls inside the step
     assert 0.02 < ahead < 0.045  # about half the step's 0.05 N m, plus the ripple
     assert BallScrewPlant(PlantParams(), step=DT).output(0.0, [0.0]).T_d_ahead == 0.0
+
+
+def test_the_plant_interface_is_declared_once_and_checked():
+    # the plant model offers PLANT_INTERFACE with its very declarations; a model that claims
+    # the interface without declaring it as declared fails when its class is made
+    from fmus.models import PLANT_INTERFACE, Model, Output
+
+    assert BallScrewPlant.interface is PLANT_INTERFACE and PLANT_INTERFACE.missing_from(BallScrewPlant) == []
+    assert BallScrewPlant.inputs == PLANT_INTERFACE.inputs
+    assert all(PLANT_INTERFACE.output(n) in BallScrewPlant.outputs for n in PLANT_INTERFACE.output_names)
+    assert [(v.name, v.causality, v.unit) for v in PLANT_INTERFACE.readers()] == [
+        (v.name, "input", v.unit) for v in PLANT_INTERFACE.outputs]
+    with pytest.raises(TypeError, match="offers the plant interface but does not declare q_dot, u_applied"):
+        class Half(Model):  # noqa: F841
+            interface = PLANT_INTERFACE
+            inputs = PLANT_INTERFACE.inputs
+            outputs = (PLANT_INTERFACE.output("q"), Output("u_applied", "V", "in the wrong unit"))

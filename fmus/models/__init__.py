@@ -9,13 +9,14 @@ drive.
 This package is copied into every FMU, so it imports only the standard library,
 numpy and itself (relative imports only).
 """
-from .contract import Input, Model, Output, Variable
+from .contract import Input, Interface, Model, Output, Variable
 from .controller import BacksteppingController, ControllerParams
 from .errors import InputError, ModelError, ParameterError, StateError
 from .estimator import DekfRnnEstimator, EstimatorParams
 from .friction import LuGre, LuGreParams
 from .instance import ModelInstance
-from .plant import BallScrewPlant, Measurement, PlantParams
+from .nominal import NominalParams
+from .plant import PLANT_INTERFACE, BallScrewPlant, Measurement, PlantParams
 from .trajectory import Trajectory, TrajectoryParams
 
 #: every model, by its FMI model identifier (one FMU each)
@@ -24,8 +25,8 @@ MODELS: dict[str, type[Model]] = {
 }
 
 __all__ = [
-    "MODELS", "Model", "ModelInstance", "Variable", "Input", "Output",
-    "BallScrewPlant", "PlantParams", "Measurement", "Trajectory", "TrajectoryParams",
+    "MODELS", "Model", "ModelInstance", "Variable", "Input", "Output", "Interface",
+    "BallScrewPlant", "PlantParams", "Measurement", "PLANT_INTERFACE", "NominalParams", "Trajectory", "TrajectoryParams",
     "BacksteppingController", "ControllerParams", "DekfRnnEstimator", "EstimatorParams",
     "LuGre", "LuGreParams", "InputError", "ModelError", "ParameterError", "StateError",
 ]

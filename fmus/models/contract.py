@@ -7,7 +7,9 @@ A model declares, once, as class attributes:
 - ``identifier`` (its FMI model identifier) and ``description``;
 - ``Params``: its params record (:mod:`.params`), the source of its parameters;
 - ``inputs`` and ``outputs``: tuples of :class:`Variable` with name, SI unit, meaning,
-  start value and, for an output, the inputs it depends on directly (``depends_on``).
+  start value and, for an output, the inputs it depends on directly (``depends_on``);
+- optionally ``interface``: an :class:`Interface` it offers (e.g. the plant's, which the
+  hardware adapter offers too); the class is checked to declare each of its variables.
 
 and implements the math as
 
@@ -36,7 +38,7 @@ from typing import Any, ClassVar, Sequence
 from .errors import InputError, ParameterError, StateError
 from .params import Params
 
-__all__ = ["Variable", "Input", "Output", "Model"]
+__all__ = ["Variable", "Input", "Output", "Interface", "Model"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +65,38 @@ def Output(name: str, unit: str, description: str, depends_on: tuple[str, ...] =
     return Variable(name, "output", unit, description, 0.0, depends_on=tuple(depends_on))
 
 
+@dataclasses.dataclass(frozen=True)
+class Interface:
+    """Inputs and outputs that several models offer, declared once, so that one can take
+    another's place (the plant's interface: the plant model, the hardware adapter) and a
+    component that drives them knows what to connect (the identification's driver)."""
+
+    name: str
+    inputs: tuple[Variable, ...]
+    outputs: tuple[Variable, ...]
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(v.name for v in self.inputs)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return tuple(v.name for v in self.outputs)
+
+    def output(self, name: str) -> Variable:
+        """The declared output ``name`` (for a model that lists it among its own)."""
+        return next(v for v in self.outputs if v.name == name)
+
+    def readers(self) -> tuple[Variable, ...]:
+        """The outputs as the inputs of a component that reads them (same names and units)."""
+        return tuple(Input(v.name, v.unit, v.description) for v in self.outputs)
+
+    def missing_from(self, model: type["Model"]) -> list[str]:
+        """What of this interface ``model`` does not declare as this interface does."""
+        have = {(v.name, v.causality, v.unit) for v in model.inputs + model.outputs}
+        return [v.name for v in self.inputs + self.outputs if (v.name, v.causality, v.unit) not in have]
+
+
 class Model:
     """Base of the four models: declarations, clock, input checks and state framing."""
 
@@ -71,6 +105,7 @@ class Model:
     Params: ClassVar[type[Params]]
     inputs: ClassVar[tuple[Variable, ...]] = ()
     outputs: ClassVar[tuple[Variable, ...]] = ()
+    interface: ClassVar[Interface | None] = None
     Inputs: ClassVar[type]
     Outputs: ClassVar[type]
 
@@ -85,6 +120,9 @@ class Model:
             defaults = [v.start for v in cls.inputs]
             cls.Inputs = namedtuple(f"{cls.__name__}Inputs", names, defaults=defaults)
             cls.Outputs = namedtuple(f"{cls.__name__}Outputs", [v.name for v in cls.outputs])
+        if cls.interface is not None and cls.interface.missing_from(cls):
+            raise TypeError(f"{cls.__name__} offers the {cls.interface.name} interface but does not declare "
+                            f"{', '.join(cls.interface.missing_from(cls))} as it does")
 
     def __init__(self, params: Params | None = None, *, start_time: float = 0.0, step: float = 1e-3):
         if params is None:

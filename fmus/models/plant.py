@@ -7,7 +7,9 @@ here a position ripple (ball-screw pitch) and a load step. Friction parameters c
 scaled (normal force, lubrication) and T_c, T_s can drift (warm-up).
 
 Numerics, per communication step dt (torque u_a held constant, zero-order hold),
-split into n sub-steps of length h <= max_substep. Each sub-step is second order:
+split into n sub-steps of length h <= max_substep. Each sub-step (:func:`substep`, a
+pure function of the state, so that the look-ahead and the pre-sliding identification
+call the same code) is second order:
 
 1. predictor: v_mid = v + h/2 * q''(q, v, z)                 (explicit half step)
 2. bristle state exactly over h with the velocity frozen at v_mid; this gives
@@ -19,27 +21,30 @@ split into n sub-steps of length h <= max_substep. Each sub-step is second order
 4. q_new = q + h (v + v_new) / 2
 
 The stiff part (the bristle rate, ~1000 1/s at 1 rad/s) is handled exactly in step 2,
-so the scheme is stable at any sub-step; the default 0.1 ms keeps the position error
-against a tight-tolerance Radau solution below 1e-7 rad (tests/test_plant.py).
+so the scheme is stable at any sub-step; tests/test_plant.py requires the position
+error against a tight-tolerance Radau solution to stay below 1e-7 rad with the default
+0.1 ms sub-step.
 
 Output T_d_ahead (for the oracle) is T_d averaged over the coming step with the last
-torque held: the same integration run ahead from the current state, result not kept.
+torque held: the same integration (:func:`integrate`) run ahead from the current
+state, result not kept.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 from .paper import inertia
-from .contract import Input, Model, Output
+from .contract import Input, Interface, Model, Output
 from .errors import ParameterError
 from .friction import LuGre, LuGreParams
 from .params import Params, group, param
 from .sensors import Actuator, ActuatorParams, CounterUnwrapper, Encoder, EncoderParams
 from .velocity import VelocityObserver, VelocityObserverParams
 
-__all__ = ["PlantParams", "VariationParams", "DisturbanceParams", "BallScrewPlant", "Measurement"]
+__all__ = ["PlantParams", "VariationParams", "DisturbanceParams", "BallScrewPlant", "Measurement", "PLANT_INTERFACE",
+           "substep", "integrate"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,6 +131,69 @@ class PlantParams(Params):
         return self.variation.apply(self.friction, t)
 
 
+#: what stands in the plant's place must offer (the plant model, the hardware adapter), and
+#: all that a component driving a plant may use (the identification reads nothing else)
+PLANT_INTERFACE = Interface(
+    "plant",
+    inputs=(Input("u", "N.m", "torque command (before DAC quantization and saturation)"),),
+    outputs=(
+        Output("q", "rad", "measured position (encoder count times 2 pi / counts_per_rev)"),
+        Output("q_dot", "rad/s", "velocity estimate (observer on encoder and applied torque)"),
+        Output("u_applied", "N.m", "torque delivered by the actuator during the last step"),
+    ),
+)
+
+
+def substep(q: float, q_dot: float, z: float, u_a: float, h: float, f: LuGre, J: float,
+            T_d: float | Callable[[float, float], float] = 0.0, t: float = 0.0) -> tuple[float, float, float, float]:
+    """One sub-step of J q'' = u_a - T_f - T_d over h seconds with the torque u_a held.
+
+    Parameters
+    ----------
+    q, q_dot, z : float
+        The state at the start (rad, rad/s, rad).
+    u_a : float
+        Torque delivered (N.m).
+    h : float
+        Sub-step (s).
+    f : LuGre
+        The friction law.
+    J : float
+        Inertia (kg m^2).
+    T_d : float or callable
+        The disturbance torque (N.m): a constant, or a function ``T_d(t, q)``.
+    t : float
+        Time at the start (s), for a ``T_d`` function.
+
+    Returns (q, q_dot, z) after the sub-step and the T_d that its momentum balance used
+    (at the midpoint); changes nothing (the scheme: the module docstring).
+    """
+    dynamic = callable(T_d)
+    T_0 = T_d(t, q) if dynamic else T_d
+    v_mid = q_dot + 0.5 * h * ((u_a - f.torque(z, q_dot) - T_0) / J)   # 1. predictor half step
+    z_new, z_bar = f.z_step(z, v_mid, h)                               # 2. z exactly, v frozen at v_mid
+    T_mid = T_d(t + 0.5 * h, q + 0.5 * h * v_mid) if dynamic else T_d
+    s2 = f.sigma_2                                                     # 3. momentum, viscous trapezoidal
+    rhs = q_dot + (h * (u_a - T_mid - f.sigma_0 * z_bar - 0.5 * s2 * q_dot) - f.sigma_1 * (z_new - z)) / J
+    v_new = rhs / (1.0 + 0.5 * h * s2 / J)
+    return q + 0.5 * h * (q_dot + v_new), v_new, z_new, T_mid           # 4. position
+
+
+def integrate(q: float, q_dot: float, z: float, u_a: float, dt: float, f: LuGre, J: float,
+              T_d: float | Callable[[float, float], float] = 0.0, t: float = 0.0,
+              max_substep: float = 1e-4) -> tuple[float, float, float, float]:
+    """The state (q, q_dot, z) after dt from the given one with u_a held, in sub-steps of
+    at most ``max_substep`` (:func:`substep`), and the disturbance impulse over the step
+    (N.m.s, the integral of T_d). Arguments as for :func:`substep`; changes nothing."""
+    n = max(1, math.ceil(dt / max_substep - 1e-9))
+    h = dt / n
+    impulse = 0.0
+    for i in range(n):
+        q, q_dot, z, T_mid = substep(q, q_dot, z, u_a, h, f, J, T_d, t + i * h)
+        impulse += h * T_mid  # the midpoint value the momentum balance used
+    return q, q_dot, z, impulse
+
+
 class Measurement(NamedTuple):
     q: float      # rad, encoder position (or true q with an ideal encoder)
     q_dot: float  # rad/s, velocity estimate (or true q' with an ideal encoder)
@@ -141,16 +209,17 @@ class BallScrewPlant(Model):
     identifier = "BallScrewPlant"
     description = "Ball-screw with LuGre friction, DAC actuator, encoder and velocity observer"
     Params = PlantParams
-    inputs = (Input("u", "N.m", "torque command (before DAC quantization and saturation)"),)
+    interface = PLANT_INTERFACE
+    inputs = PLANT_INTERFACE.inputs
     outputs = (
-        Output("q", "rad", "measured position (encoder count times 2 pi / counts_per_rev)"),
-        Output("q_dot", "rad/s", "velocity estimate (observer on encoder and applied torque)"),
+        PLANT_INTERFACE.output("q"),
+        PLANT_INTERFACE.output("q_dot"),
         Output("q_true", "rad", "true position"),
         Output("q_dot_true", "rad/s", "true velocity"),
         Output("z", "rad", "true bristle deflection"),
         Output("T_f", "N.m", "true friction torque"),
         Output("T_d", "N.m", "true disturbance torque (ripple + load)"),
-        Output("u_applied", "N.m", "torque delivered by the actuator during the last step"),
+        PLANT_INTERFACE.output("u_applied"),
         Output("T_d_ahead", "N.m", "true disturbance averaged over the coming step with the last torque held "
                "(for the oracle)"),
     )
@@ -233,35 +302,10 @@ class BallScrewPlant(Model):
         return self._ahead
 
     def _integrate(self, t: float, u_a: float, dt: float, f: LuGre) -> tuple[float, float, float, float]:
-        """The state (q, q_dot, z) after dt from the current one with u_a held, and the
-        disturbance impulse over the step (N.m.s, the integral of T_d); changes no state."""
+        """:func:`integrate` from the current state with this plant's parameters."""
         p = self.params
-        n = max(1, math.ceil(dt / p.max_substep - 1e-9))
-        h = dt / n
-        J = p.J + p.J_load
-        s0, s2 = f.sigma_0, f.sigma_2
-        disturbance = p.disturbance if p.disturbance.active else None
-        q, v, z = self.q, self.q_dot, self.z
-        T_d = 0.0
-        impulse = 0.0
-        for i in range(n):
-            t_i = t + i * h
-            # 1. predictor half step for the velocity
-            if disturbance is not None:
-                T_d = disturbance.torque(t_i, q)
-            v_mid = v + 0.5 * h * ((u_a - f.torque(z, v) - T_d) / J)
-            # 2. bristle state exactly, velocity frozen at v_mid
-            z_new, z_bar = f.z_step(z, v_mid, h)
-            # 3. momentum, viscous term trapezoidal
-            if disturbance is not None:
-                T_d = disturbance.torque(t_i + 0.5 * h, q + 0.5 * h * v_mid)
-            rhs = v + (h * (u_a - T_d - s0 * z_bar - 0.5 * s2 * v) - f.sigma_1 * (z_new - z)) / J
-            v_new = rhs / (1.0 + 0.5 * h * s2 / J)
-            impulse += h * T_d  # the midpoint value the momentum balance used
-            # 4. position
-            q += 0.5 * h * (v + v_new)
-            v, z = v_new, z_new
-        return q, v, z, impulse
+        T_d = p.disturbance.torque if p.disturbance.active else 0.0
+        return integrate(self.q, self.q_dot, self.z, u_a, dt, f, p.J + p.J_load, T_d, t, p.max_substep)
 
     def _sample_position(self) -> float:
         if not self.params.encoder.counts_per_rev:
