@@ -1,4 +1,4 @@
-"""LuGre friction against its closed forms (DESIGN.md section 1)."""
+"""LuGre friction against its closed forms (docs/models.md, the plant)."""
 import math
 
 import numpy as np
@@ -112,3 +112,21 @@ def test_stribeck_curve_limits():
     for v in np.linspace(-0.3, 0.3, 61):
         assert F.g(v) == pytest.approx(g(v), rel=1e-15)
         assert F.h(v) == pytest.approx(abs(v) / g(v), rel=1e-15)
+
+
+def test_the_steady_state_map_has_exactly_the_steady_state_parameters():
+    # STEADY_STATE names what a velocity sweep can show: the steady-state friction changes
+    # with each of them and with none of DYNAMIC (the identification splits its fits so)
+    from fmus.models.friction import DYNAMIC, STEADY_STATE, LuGre
+    from orchestrator.identify import static
+
+    assert set(STEADY_STATE) | set(DYNAMIC) == set(LuGreParams.flat_params()) and not set(STEADY_STATE) & set(DYNAMIC)
+    assert static.ORDER == STEADY_STATE and static.NAMES[:-1] == STEADY_STATE
+    speeds = (-0.5, -0.03, 0.01, 0.056, 0.2, 1.5)
+    base = [F.steady_state(v) for v in speeds]
+    for name in P.flat_params():
+        changed = LuGre(P.replace(**{name: (0.9 if name == "T_c" else 1.1) * getattr(P, name)}))
+        moved = any(changed.steady_state(v) != b for v, b in zip(speeds, base))
+        assert moved == (name in STEADY_STATE), name
+        numpy_map = static.static_map(np.array(speeds), **{k: getattr(changed.params, k) for k in STEADY_STATE})
+        np.testing.assert_allclose(numpy_map, [changed.steady_state(v) for v in speeds], rtol=1e-14)

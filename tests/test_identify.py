@@ -107,9 +107,9 @@ def test_controller_ssv_parses_and_holds_the_nominal_model(s2):
     plant = read_ssv(s2.out / "plant.ssv").values
     assert {k: plant[k] for k in PARAMETERS} == pytest.approx(s2.parameters, rel=1e-15)
     assert plant["friction_scale"] == 1.0 and plant["T_s_scale"] == 1.0  # the values are the friction itself
-    # both sets are valid parameter records of the models they are for
-    PlantParams.from_flat(plant)
-    LuGreParams(**ps.values)
+    # both sets are valid parameter records of the models they are for, and the plant's set
+    # makes its true friction (no scale factor, no drift, at any time) the identified one
+    assert PlantParams.from_flat(plant).true_friction(100.0) == LuGreParams(**ps.values)
 
 
 def test_fit_json_and_report(s2):
@@ -313,13 +313,13 @@ def test_presliding_simulation_equals_the_plant_and_the_linear_limit():
     for uk in u:
         plant.update(plant.t, [uk], 1e-3)
         q_plant.append(plant.q)
-    q = simulate_position(u, 1e-3, 0.246, **f)
-    assert np.max(np.abs(q - q_plant)) < 1e-7  # the same scheme at a coarser sub-step
+    q = simulate_position(u, 1e-3, 0.246, f)
+    assert np.max(np.abs(q - q_plant)) < 1e-7  # the same sub-step, coarser
     # tiny torques: the mass-spring-damper J x'' + (sigma_1 + sigma_2) x' + sigma_0 x = u (lsim, ZOH input)
     small = 1e-4 * np.sin(2 * np.pi * 3.0 * t)
     sys = signal.lti([1.0], [0.246, f["sigma_1"] + f["sigma_2"], f["sigma_0"]])
     _, x, _ = signal.lsim(sys, small, t, interp=False)
-    q_small = simulate_position(small, 1e-3, 0.246, **f)
+    q_small = simulate_position(small, 1e-3, 0.246, f)
     assert np.max(np.abs(q_small[:-1] - x[1:])) < 0.01 * np.max(np.abs(x))
 
 

@@ -28,7 +28,7 @@ from .paper import Q_DOT_S, SIGMA_0, SIGMA_1, SIGMA_2, T_C, T_S
 from .errors import ParameterError
 from .params import Params, param
 
-__all__ = ["LuGreParams", "LuGre", "phi1", "phi2"]
+__all__ = ["LuGreParams", "LuGre", "phi1", "phi2", "STEADY_STATE", "DYNAMIC"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +52,12 @@ class LuGreParams(Params):
     def scaled(self, **factors: float) -> "LuGreParams":
         """The parameters with some of them multiplied, e.g. ``scaled(T_c=1.3)``."""
         return dataclasses.replace(self, **{k: getattr(self, k) * f for k, f in factors.items()})
+
+
+#: the parameters of the steady-state map g(v) sgn(v) + sigma_2 v (a velocity sweep shows them) ...
+STEADY_STATE = ("T_c", "T_s", "q_dot_s", "sigma_2")
+#: ... and those that only the bristle dynamics show (pre-sliding)
+DYNAMIC = tuple(name for name in LuGreParams.flat_params() if name not in STEADY_STATE)
 
 
 def phi1(x: float) -> float:

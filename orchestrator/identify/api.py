@@ -17,6 +17,7 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from fmus.models.friction import DYNAMIC, STEADY_STATE, LuGreParams
 from fmus.models.paper import J as J_PAPER
 
 from orchestrator.cosim.components import Component
@@ -24,13 +25,13 @@ from orchestrator.cosim.errors import UsageError
 from orchestrator.cosim.system import open_system
 
 from .driver import DRIVER
-from .experiment import ExperimentRecord, experiment_settings, run_experiment
+from .acquisition import ExperimentRecord, experiment_settings, run_experiment
 from .presliding import PreslidingData, PreslidingFit, check_excitation, fit_presliding, presliding_data
 from .static import HoldPoints, StaticFit, fit_static, hold_points
 
 __all__ = ["identify", "IdentificationResult", "PARAMETERS", "Z95"]
 
-PARAMETERS = ("T_c", "T_s", "q_dot_s", "sigma_0", "sigma_1", "sigma_2")
+PARAMETERS = tuple(LuGreParams.flat_params())  # T_c, T_s, q_dot_s, sigma_0, sigma_1, sigma_2
 Z95 = 1.959963984540054  # two-sided 95 % of the normal distribution
 PLANT = "plant"          # the plant's component name in the shipped systems
 CONTROLLER = "controller"  # whose nominal J the experiment assumes unless experiment.J is set
@@ -158,18 +159,18 @@ def analyse(record: ExperimentRecord, seed: int = 0) -> IdentificationResult:
     static = fit_static(points, seed=seed)
     data = presliding_data(record)
     check_excitation(data, record.params.presliding_fraction)
-    fixed = {k: static.values[k] for k in ("T_c", "T_s", "q_dot_s", "sigma_2")}
+    fixed = {k: static.values[k] for k in STEADY_STATE}
     pre = fit_presliding(data, fixed, static.cov, record.params.J, record.plan.segments, seed=seed)
-    parameters = {**fixed, "sigma_0": pre.sigma_0, "sigma_1": pre.sigma_1}
+    parameters = {**fixed, **pre.values}
     parameters = {k: float(parameters[k]) for k in PARAMETERS}
     intervals = {k: static.ci95[k] for k in fixed}
     std = {k: static.std_bootstrap[k] for k in fixed}
-    for k in ("sigma_0", "sigma_1"):
+    for k in DYNAMIC:
         std[k] = pre.std[k]
         intervals[k] = (parameters[k] - Z95 * pre.std[k], parameters[k] + Z95 * pre.std[k])
     methods = {k: f"seeded parametric bootstrap of the sweep's hold means ({static.bootstrap} refits), "
                   "percentile interval" for k in fixed}
-    for k in ("sigma_0", "sigma_1"):
+    for k in DYNAMIC:
         methods[k] = ("normal interval from the Jacobian block-sandwich covariance + the static parameters' "
                       "covariance propagated + a seeded bootstrap over the encoder grid")
     return IdentificationResult(parameters, {k: intervals[k] for k in PARAMETERS}, {k: std[k] for k in PARAMETERS},

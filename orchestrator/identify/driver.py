@@ -31,12 +31,13 @@ from __future__ import annotations
 
 import math
 
-from fmus.models.contract import Input, Model, Output
+from fmus.models.contract import Model, Output
+from fmus.models.plant import PLANT_INTERFACE
 
 from orchestrator.cosim.components import ModelComponent
 
 from .errors import ExperimentStopped
-from .plan import HOLD, SINE, STEP, STOP, ExperimentParams, Plan, build_plan
+from .plan import HOLD, SINE, STOP, TORQUE_STEP, ExperimentParams, Plan, build_plan
 
 __all__ = ["ExperimentDriver", "DriverComponent", "DRIVER", "RUNNING", "DONE", "STOPPING"]
 
@@ -50,11 +51,7 @@ class ExperimentDriver(Model):
     identifier = "IdentificationExperiment"
     description = "Friction identification experiment: velocity sweep and pre-sliding torque tests, with limits"
     Params = ExperimentParams
-    inputs = (
-        Input("q", "rad", "measured position"),
-        Input("q_dot", "rad/s", "measured velocity"),
-        Input("u_applied", "N.m", "torque the actuator delivered during the last step"),
-    )
+    inputs = PLANT_INTERFACE.readers()  # q, q_dot, u_applied: what a plant offers
     outputs = (
         Output("u", "N.m", "torque command (0 in the safe state)", depends_on=("q_dot",)),
         Output("v_ref", "rad/s", "speed reference of the velocity loop (0 outside the sweep)"),
@@ -99,7 +96,7 @@ class ExperimentDriver(Model):
         else:
             v_ref = 0.0
             amplitude = self.params.presliding_fraction * self.T_ref if math.isfinite(self.T_ref) else 0.0
-            if seg.kind == STEP:
+            if seg.kind == TORQUE_STEP:
                 raw = seg.level * amplitude
             elif seg.kind == SINE:
                 raw = amplitude * math.sin(2.0 * math.pi * seg.frequency * (t - seg.t0))
@@ -177,7 +174,7 @@ class ExperimentDriver(Model):
         if t - self.plan.segments[0].t0 > p.t_budget:
             return self._stop(t, "time budget", f"the run passed experiment.t_budget = {p.t_budget:g} s",
                               "raise experiment.t_budget")
-        if self.k > 0 and self.plan.segments[self.k].kind in (STEP, SINE) and not math.isfinite(self.T_ref):
+        if self.k > 0 and self.plan.segments[self.k].kind in (TORQUE_STEP, SINE) and not math.isfinite(self.T_ref):
             return self._stop(t, "no motion", "the sweep measured no torque to size the pre-sliding tests",
                               "check the sweep's settings")
         return False

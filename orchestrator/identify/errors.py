@@ -5,7 +5,7 @@ determine a parameter) is :class:`orchestrator.cosim.errors.UsageError`, whose m
 is one line saying what is wrong and what to do; the command line prints it and exits
 with status 2. :class:`ExperimentStopped` is what the experiment driver raises from
 inside a run after it has commanded the safe state (u = 0): the master passes it on with
-the rows recorded so far, and :func:`orchestrator.identify.experiment.run_experiment`
+the rows recorded so far, and :func:`orchestrator.identify.acquisition.run_experiment`
 turns it into a UsageError.
 """
 from __future__ import annotations

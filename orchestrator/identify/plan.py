@@ -43,9 +43,10 @@ from fmus.models.errors import ParameterError
 from fmus.models.paper import inertia
 from fmus.models.params import Params, param
 
-__all__ = ["ExperimentParams", "Segment", "Plan", "build_plan", "HOLD", "STOP", "REST", "STEP", "SINE"]
+__all__ = ["ExperimentParams", "Segment", "Plan", "build_plan", "HOLD", "STOP", "REST", "TORQUE_STEP", "SINE"]
 
-HOLD, STOP, REST, STEP, SINE = "hold", "stop", "rest", "step", "sine"
+#: the kinds of segment (a torque step is a level of the pre-sliding tests, not a time step)
+HOLD, STOP, REST, TORQUE_STEP, SINE = "hold", "stop", "rest", "torque step", "sine"
 STOP_HOLD = 0.5  # s at zero speed under the loop before the torque tests
 END_REST = 0.5   # s at u = 0 at the end
 TRAVEL_MARGIN = 1.2  # q_limit must exceed the planned travel by this factor
@@ -131,7 +132,7 @@ class Segment:
             return f"the sweep at {self.v:+.3g} rad/s" if self.kind == HOLD else "the stop after the sweep"
         if self.kind == SINE:
             return f"the pre-sliding sine at {self.frequency:.3g} Hz"
-        if self.kind == STEP:
+        if self.kind == TORQUE_STEP:
             return "the pre-sliding torque steps"
         return "a rest at u = 0"
 
@@ -151,19 +152,12 @@ class Plan:
     @property
     def presliding(self) -> tuple[float, float]:
         """The pre-sliding record: from the end of the rest before the steps to the end."""
-        first = next(i for i, s in enumerate(self.segments) if s.kind == STEP)
+        first = next(i for i, s in enumerate(self.segments) if s.kind == TORQUE_STEP)
         return self.segments[first].t0, self.segments[-1].t1
 
     @property
     def sweep_end(self) -> float:
         return next(s.t1 for s in self.segments if s.kind == STOP)
-
-    def index_at(self, t: float) -> int:
-        """The segment running at time t (the last one after the end)."""
-        for i, s in enumerate(self.segments):
-            if t < s.t1 - 1e-9:
-                return i
-        return len(self.segments) - 1
 
     def planned_travel(self, a_max: float, dt: float = 5e-3) -> tuple[float, float]:
         """Largest |q - q(0)| (rad) if the loop followed the speed reference, and where (s)."""
@@ -239,7 +233,7 @@ def build_plan(p: ExperimentParams) -> Plan:
     segs.append(Segment(REST, t, t + p.presliding_rest))
     t += p.presliding_rest
     for level in (1.0, 0.0, -1.0, 0.0):
-        segs.append(Segment(STEP, t, t + p.step_time, level=level))
+        segs.append(Segment(TORQUE_STEP, t, t + p.step_time, level=level))
         t += p.step_time
     for f in tone_frequencies(p):
         periods = max(1, round(f * p.tone_time))

@@ -20,9 +20,9 @@ over the whole record (steps and sines, one continuous run from rest), with two
 nuisance parameters fitted too: the offset c (where the encoder count sits against the
 true position) and a constant torque T_d on the axis (a load, gravity, the ripple at
 that position; the rest before the tests then sits at z = -T_d / sigma_0).
-:func:`simulate_position` integrates like the plant (:mod:`fmus.models.plant`): a
-midpoint velocity, the bristle state exactly over each sub-step with the velocity
-frozen, the momentum with the exact mean of z.
+:func:`simulate_position` integrates with the plant's own sub-step
+(:func:`fmus.models.plant.substep`): a midpoint velocity, the bristle state exactly
+over each sub-step with the velocity frozen, the momentum with the exact mean of z.
 
 Uncertainty: the residuals are mostly encoder quantization, correlated over many
 samples, so the covariance is the Jacobian sandwich with block sums (blocks of
@@ -33,58 +33,49 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Mapping
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from fmus.models.friction import phi1, phi2
+from fmus.models.friction import DYNAMIC, STEADY_STATE, LuGre, LuGreParams
+from fmus.models.plant import substep
 
 from orchestrator.cosim.errors import UsageError
 
-from .experiment import ExperimentRecord
-from .plan import SINE, STEP
+from .acquisition import ExperimentRecord
+from .plan import SINE, TORQUE_STEP
 
 __all__ = ["simulate", "simulate_position", "PreslidingData", "PreslidingFit", "presliding_data", "fit_presliding",
            "MIN_COUNTS"]
 
 MIN_COUNTS = 4  # the tests must move the axis by at least this many encoder counts peak to peak
-STATIC = ("T_c", "T_s", "q_dot_s", "sigma_2")
 
 
-def simulate(u: np.ndarray, dt: float, J: float, T_c: float, T_s: float, q_dot_s: float, sigma_0: float,
-             sigma_1: float, sigma_2: float, substeps: int = 2,
+def simulate(u: np.ndarray, dt: float, J: float, friction: Mapping[str, float], substeps: int = 2,
              T_d: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Position (rad), bristle state (rad) and velocity (rad/s) at t_1 .. t_N of an axis at
     rest at t_0 (q = v = 0, and z = -T_d / sigma_0: at rest under the constant load T_d)
-    under the torque u[k] - T_d held over [t_k, t_(k+1)] (N.m), with LuGre friction and
-    inertia J (kg m^2)."""
+    under the torque u[k] held over [t_k, t_(k+1)] (N.m) and the constant torque T_d, with
+    LuGre friction (``friction``: the six parameters by name) and inertia J (kg m^2):
+    the plant's own sub-step (:func:`fmus.models.plant.substep`), ``substeps`` per sample."""
+    f = LuGre(LuGreParams(**friction))
     h = dt / substeps
-    dT = T_s - T_c
-    inv_vs2 = 1.0 / (q_dot_s * q_dot_s)
-    damp = 1.0 / (1.0 + 0.5 * h * sigma_2 / J)
     q = v = 0.0
-    z = -T_d / sigma_0
+    z = -T_d / f.sigma_0
     n = len(u)
     out_q, out_z, out_v = np.empty(n), np.empty(n), np.empty(n)
-    for k, uk in enumerate((u - T_d).tolist()):
+    for k, uk in enumerate(u.tolist()):
         for _ in range(substeps):
-            a = sigma_0 * abs(v) / (T_c + dT * math.exp(-v * v * inv_vs2))
-            T_f = sigma_0 * z + sigma_1 * (v - a * z) + sigma_2 * v
-            v_mid = v + 0.5 * h * (uk - T_f) / J                          # predictor half step
-            a = sigma_0 * abs(v_mid) / (T_c + dT * math.exp(-v_mid * v_mid * inv_vs2))
-            d = (v_mid - a * z) * h                                       # z' h, velocity frozen
-            z_new, z_bar = z + d * phi1(a * h), z + d * phi2(a * h)       # exact z(h) and its mean
-            v_new = (v + (h * (uk - sigma_0 * z_bar - 0.5 * sigma_2 * v) - sigma_1 * (z_new - z)) / J) * damp
-            q += 0.5 * h * (v + v_new)                                    # trapezoidal position
-            v, z = v_new, z_new
+            q, v, z, _ = substep(q, v, z, uk, h, f, J, T_d)
         out_q[k], out_z[k], out_v[k] = q, z, v
     return out_q, out_z, out_v
 
 
-def simulate_position(u: np.ndarray, dt: float, J: float, T_c: float, T_s: float, q_dot_s: float,
-                      sigma_0: float, sigma_1: float, sigma_2: float, substeps: int = 2) -> np.ndarray:
+def simulate_position(u: np.ndarray, dt: float, J: float, friction: Mapping[str, float],
+                      substeps: int = 2) -> np.ndarray:
     """The position of :func:`simulate` only."""
-    return simulate(u, dt, J, T_c, T_s, q_dot_s, sigma_0, sigma_1, sigma_2, substeps)[0]
+    return simulate(u, dt, J, friction, substeps)[0]
 
 
 @dataclasses.dataclass
@@ -116,11 +107,10 @@ def presliding_data(record: ExperimentRecord) -> PreslidingData:
 
 @dataclasses.dataclass
 class PreslidingFit:
-    sigma_0: float
-    sigma_1: float
+    values: dict[str, float]  # sigma_0 (N.m/rad), sigma_1 (N.m.s/rad): the names of DYNAMIC
     offset: float            # rad
     load: float              # N.m, the constant torque T_d on the axis during the tests
-    std: dict[str, float]    # sigma_0, sigma_1: total (fit + propagated static)
+    std: dict[str, float]    # by name: total (fit + propagated static)
     std_fit: dict[str, float]
     std_parts: dict[str, dict[str, float]]  # "residuals", "encoder grid", "static parameters": each part alone
     guess: dict[str, float]
@@ -148,7 +138,7 @@ def initial_guess(data: PreslidingData, static: dict[str, float], J: float,
     natural frequency this gives (there |x| ~ A / ((sigma_1 + sigma_2) omega))."""
     plateau = {}
     for s in segments:
-        if s.kind == STEP and s.level != 0.0:
+        if s.kind == TORQUE_STEP and s.level != 0.0:
             sel = (data.t > 0.5 * (s.t0 + s.t1)) & (data.t <= s.t1 + 1e-9)
             plateau[s.level] = float(np.mean(data.y[sel]))
     x = 0.5 * (plateau[1.0] - plateau[-1.0])
@@ -183,9 +173,8 @@ class _Model:
         self.scale = data.resolution or 1e-6
 
     def position(self, x, static=None, J=None) -> np.ndarray:
-        st = static or self.static
-        return x[2] + simulate(self.data.u, self.data.dt, J or self.J, st["T_c"], st["T_s"], st["q_dot_s"],
-                               math.exp(x[0]), math.exp(x[1]), st["sigma_2"], substeps=1, T_d=x[3])[0]
+        friction = {**(static or self.static), **dict(zip(DYNAMIC, np.exp(x[:2]).tolist()))}
+        return x[2] + simulate(self.data.u, self.data.dt, J or self.J, friction, substeps=1, T_d=x[3])[0]
 
     def residual(self, x, y=None, static=None, J=None) -> np.ndarray:
         """In encoder counts."""
@@ -205,9 +194,9 @@ def fit_presliding(data: PreslidingData, static: dict[str, float], static_cov: n
                    segments, *, block: int = 100, grid_bootstrap: int = 200, seed: int = 0) -> PreslidingFit:
     """Fit sigma_0, sigma_1 (and the offset c, the load T_d) by least squares on the whole record.
 
-    ``static``: T_c, T_s, q_dot_s, sigma_2 (fitted); ``static_cov`` their 4 x 4
-    covariance in that order. The fit runs in log sigma (both positive), residuals in
-    encoder counts. The standard deviations combine, in quadrature, the block sandwich,
+    ``static``: the steady-state parameters (:data:`fmus.models.friction.STEADY_STATE`,
+    fitted from the sweep); ``static_cov`` their covariance in that order. The fit runs
+    in log sigma (both positive), residuals in encoder counts. The standard deviations combine, in quadrature, the block sandwich,
     the static parameters' covariance propagated, and a seeded bootstrap over the
     encoder grid (``grid_bootstrap`` refits, linearized, of the fitted model's position
     quantized with a random sub-count offset: how much the estimates depend on where
@@ -222,8 +211,10 @@ def fit_presliding(data: PreslidingData, static: dict[str, float], static_cov: n
     cov_fit = bread @ sum(np.outer(sc, sc) for sc in scores) @ bread     # block sandwich
     r0 = model.residual(res.x)
     sens = []                                                            # d residual / d static
-    for name in STATIC:
+    for name in STEADY_STATE:
         h = 1e-3 * static[name]
+        if name == "T_c" and static["T_c"] + h > static["T_s"]:
+            h = -h  # keep T_s >= T_c
         sens.append((model.residual(res.x, static={**static, name: static[name] + h}) - r0) / h)
     dx_dstatic = -bread @ jac.T @ np.column_stack(sens)
     dx_dlnJ = -bread @ jac.T @ ((model.residual(res.x, J=J * (1 + 1e-3)) - r0) / 1e-3)
@@ -232,18 +223,19 @@ def fit_presliding(data: PreslidingData, static: dict[str, float], static_cov: n
     cov = cov_fit + cov_static + cov_grid
     sigma = np.exp(res.x[:2])
     y_fit = model.position(res.x)
+    values = dict(zip(DYNAMIC, sigma.tolist()))
+
+    def std_of(c):
+        return {k: float(sigma[i] * math.sqrt(c[i, i])) for i, k in enumerate(DYNAMIC)}
+
     return PreslidingFit(
-        float(sigma[0]), float(sigma[1]), float(res.x[2]), float(res.x[3]),
-        std={k: float(sigma[i] * math.sqrt(cov[i, i])) for i, k in enumerate(("sigma_0", "sigma_1"))},
-        std_fit={k: float(sigma[i] * math.sqrt(cov_fit[i, i])) for i, k in enumerate(("sigma_0", "sigma_1"))},
-        std_parts={part: {k: float(sigma[i] * math.sqrt(c[i, i])) for i, k in enumerate(("sigma_0", "sigma_1"))}
-                   for part, c in (("residuals", cov_fit), ("encoder grid", cov_grid),
-                                   ("static parameters", cov_static))},
-        guess={"sigma_0": s0, "sigma_1": s1}, y_fit=y_fit,
+        values, float(res.x[2]), float(res.x[3]), std=std_of(cov), std_fit=std_of(cov_fit),
+        std_parts={part: std_of(c) for part, c in (("residuals", cov_fit), ("encoder grid", cov_grid),
+                                                   ("static parameters", cov_static))},
+        guess=dict(zip(DYNAMIC, (s0, s1))), y_fit=y_fit,
         residual_rms=float(np.sqrt(np.mean((data.y - y_fit) ** 2))),
-        sensitivity_J={"sigma_0": float(dx_dlnJ[0]), "sigma_1": float(dx_dlnJ[1])},
-        max_load=max_load(data.u, data.dt, J, {**static, "sigma_0": float(sigma[0]), "sigma_1": float(sigma[1])},
-                          float(res.x[3])),
+        sensitivity_J=dict(zip(DYNAMIC, dx_dlnJ[:2].tolist())),
+        max_load=max_load(data.u, data.dt, J, {**static, **values}, float(res.x[3])),
         nfev=int(res.nfev))
 
 
@@ -268,7 +260,6 @@ def _grid_bootstrap(model: _Model, x: np.ndarray, jac: np.ndarray, n: int, seed:
 
 def max_load(u: np.ndarray, dt: float, J: float, f: dict[str, float], T_d: float = 0.0) -> float:
     """The largest sigma_0 |z| / g(v) the model reaches under u (1 is break-away)."""
-    _, z, v = simulate(u, dt, J, f["T_c"], f["T_s"], f["q_dot_s"], f["sigma_0"], f["sigma_1"], f["sigma_2"],
-                       T_d=T_d)
-    g = f["T_c"] + (f["T_s"] - f["T_c"]) * np.exp(-(v / f["q_dot_s"]) ** 2)
+    _, z, v = simulate(u, dt, J, f, T_d=T_d)
+    g = np.fromiter(map(LuGre(LuGreParams(**f)).g, v.tolist()), float, len(v))
     return float(np.max(f["sigma_0"] * np.abs(z) / g))

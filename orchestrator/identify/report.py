@@ -7,16 +7,19 @@ from pathlib import Path
 
 import numpy as np
 
+from fmus.models.friction import LuGreParams
+from fmus.models.plant import VariationParams
+
 from orchestrator.cosim.ssp import ssv_document
 
 from .static import static_map
 
 __all__ = ["write_outputs", "format_estimates", "UNITS"]
 
-UNITS = {"T_c": "N.m", "T_s": "N.m", "q_dot_s": "rad/s", "sigma_0": "N.m/rad", "sigma_1": "N.m.s/rad",
-         "sigma_2": "N.m.s/rad"}
-#: the plant's factors on its friction parameters: 1 in plant.ssv, so that the values are the plant's friction
-PLANT_SCALES = ("friction_scale", "T_c_scale", "T_s_scale", "sigma_0_scale", "sigma_1_scale", "sigma_2_scale")
+UNITS = {name: fp.spec.unit for name, fp in LuGreParams.flat_params().items()}
+#: the plant's variation at its defaults in plant.ssv (scale factors 1, no drift), so that the
+#: identified values are the plant's true friction
+NO_VARIATION = {name: fp.default for name, fp in VariationParams.flat_params().items()}
 
 
 def format_estimates(result) -> str:
@@ -35,7 +38,7 @@ def write_outputs(result, out: Path) -> dict[str, Path]:
     files["parameters"].write_text(json.dumps(result.parameters, indent=2) + "\n")
     files["fit"].write_text(json.dumps(fit_document(result), indent=2) + "\n")
     files["controller"].write_bytes(ssv_document("identified", dict(result.parameters)))
-    plant = {**result.parameters, **{k: 1.0 for k in PLANT_SCALES}}
+    plant = {**result.parameters, **NO_VARIATION}
     files["plant"].write_bytes(ssv_document("identified", plant))
     figures = write_figures(result, out)
     files.update(figures)
@@ -204,6 +207,7 @@ def report_text(result, figures: dict[str, Path]) -> str:
     for name, path in figures.items():
         lines += [f"## {captions[name]}", "", f"![{name}]({path.name})", ""]
     lines += ["Files: parameters.json (the six values, SI units), fit.json (intervals, methods, the points), "
-              "controller.ssv (the controller's nominal model), plant.ssv (the plant's friction, scale factors 1), "
+              "controller.ssv (the controller's nominal model), plant.ssv (the plant's friction, scale factors 1 and "
+              "no drift), "
               "experiment.csv (the recording)."]
     return "\n".join(lines) + "\n"

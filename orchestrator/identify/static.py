@@ -1,6 +1,6 @@
 """T_c, T_s, q_dot_s and sigma_2 from the velocity sweep (the static friction map).
 
-At a constant speed v the LuGre friction settles to (DESIGN.md section 1)
+At a constant speed v the LuGre friction settles to (docs/models.md, the plant)
 
     T_f(v) = g(v) sgn(v) + sigma_2 v,     g(v) = T_c + (T_s - T_c) exp(-(v / q_dot_s)^2)
 
@@ -39,13 +39,15 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
+from fmus.models.friction import STEADY_STATE
+
 from orchestrator.cosim.errors import UsageError
 
-from .experiment import ExperimentRecord
+from .acquisition import ExperimentRecord
 
 __all__ = ["HoldPoints", "StaticFit", "hold_points", "fit_static", "static_map", "NAMES"]
 
-NAMES = ("T_c", "T_s", "q_dot_s", "sigma_2", "T_off")
+NAMES = STEADY_STATE + ("T_off",)  # what the fit gives: T_c, T_s, q_dot_s, sigma_2 and the offset T_off
 V_LOW_FACTOR = 0.5   # the lowest speed must be below this share of q_dot_s
 V_HIGH_FACTOR = 3.0  # the highest speed must be above this multiple of q_dot_s
 FOLLOW = 0.25        # a hold whose speed is off its reference by more than this share did not settle
@@ -88,7 +90,7 @@ class StaticFit:
     ci95: dict[str, tuple[float, float]]   # bootstrap percentile intervals
     std_jacobian: dict[str, float]
     std_bootstrap: dict[str, float]
-    cov: np.ndarray                   # bootstrap covariance of (T_c, T_s, q_dot_s, sigma_2)
+    cov: np.ndarray                   # bootstrap covariance of the parameters of ORDER
     chi2_reduced: float
     residuals: np.ndarray             # (odd part - model) / se, per pair
     bootstrap: int
@@ -166,8 +168,12 @@ def _solve(p: Pairs, T_odd, x0, lo, hi):
 
 
 def _values(x) -> dict[str, float]:
+    """The fit's variables x = (T_c, T_s - T_c, q_dot_s, sigma_2) as the parameters, in that order."""
     T_c, dT, q_dot_s, sigma_2 = (float(a) for a in x)
     return {"T_c": T_c, "T_s": T_c + dT, "q_dot_s": q_dot_s, "sigma_2": sigma_2}
+
+
+ORDER = tuple(_values((1.0, 0.0, 1.0, 0.0)))  # the parameters in the fit's order (those of STEADY_STATE)
 
 
 def fit_static(points: HoldPoints, seed: int = 0, bootstrap: int = 200) -> StaticFit:
@@ -195,9 +201,9 @@ def fit_static(points: HoldPoints, seed: int = 0, bootstrap: int = 200) -> Stati
     fit = StaticFit(
         values=values, guess=guess,
         ci95={k: (float(np.percentile(samples[:, i], 2.5)), float(np.percentile(samples[:, i], 97.5)))
-              for i, k in enumerate(NAMES[:4])},
-        std_jacobian={k: float(math.sqrt(cov_v[i, i])) for i, k in enumerate(NAMES[:4])},
-        std_bootstrap={k: float(np.std(samples[:, i], ddof=1)) for i, k in enumerate(NAMES[:4])},
+              for i, k in enumerate(ORDER)},
+        std_jacobian={k: float(math.sqrt(cov_v[i, i])) for i, k in enumerate(ORDER)},
+        std_bootstrap={k: float(np.std(samples[:, i], ddof=1)) for i, k in enumerate(ORDER)},
         cov=np.cov(samples.T), chi2_reduced=chi2, residuals=(p.T_odd - fitted) / p.se_odd,
         bootstrap=bootstrap, seed=seed, pairs=p,
         drop_std=float(np.std(samples[:, 1] - samples[:, 0], ddof=1)))

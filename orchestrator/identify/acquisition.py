@@ -1,11 +1,11 @@
-"""Running the identification experiment through the master.
+"""Acquisition: running the identification experiment through the master.
 
 Two components: the driver (:class:`.driver.DriverComponent`, named ``experiment``)
 and a plant: any :class:`orchestrator.cosim.components.Component` with the plant's
-interface (input ``u`` in N.m; outputs ``q``, ``q_dot`` measured and ``u_applied``),
-so the plant FMU, the same model in process and the hardware adapter are
-interchangeable. Only those four signals are used: nothing here reads a simulated
-plant's true state.
+interface (:data:`fmus.models.plant.PLANT_INTERFACE`: input ``u`` in N.m; outputs
+``q``, ``q_dot`` measured and ``u_applied``), so the plant FMU, the same model in
+process and the hardware adapter are interchangeable. Only those signals are used:
+nothing here reads a simulated plant's true state.
 
     experiment.u -> plant.u
     plant.q -> experiment.q,  plant.q_dot -> experiment.q_dot,  plant.u_applied -> experiment.u_applied
@@ -20,6 +20,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from fmus.models.errors import ModelError
+from fmus.models.paper import STEP
+from fmus.models.plant import PLANT_INTERFACE
 
 from orchestrator.cosim.components import Component
 from orchestrator.cosim.errors import UsageError
@@ -29,11 +31,10 @@ from .driver import DriverComponent
 from .errors import ExperimentStopped
 from .plan import ExperimentParams, Plan, build_plan
 
-__all__ = ["ExperimentRecord", "run_experiment", "experiment_settings", "PLANT_INPUT", "PLANT_OUTPUTS"]
+__all__ = ["ExperimentRecord", "run_experiment", "experiment_settings"]
 
-PLANT_INPUT = "u"
-PLANT_OUTPUTS = ("q", "q_dot", "u_applied")
-STEP = 1e-3  # s, the communication step (the benchmark's)
+(PLANT_INPUT,) = PLANT_INTERFACE.input_names  # the torque command
+PLANT_OUTPUTS = PLANT_INTERFACE.output_names
 
 
 @dataclasses.dataclass
@@ -66,7 +67,7 @@ def check_plant_interface(plant: Component) -> None:
     missing = [n for n in (PLANT_INPUT, *PLANT_OUTPUTS) if n not in plant.variables]
     if missing:
         raise UsageError(f"component {plant.name!r} has no {', '.join(missing)}: the identification needs a "
-                         "plant with input u and outputs q, q_dot, u_applied")
+                         f"plant with input {PLANT_INPUT} and outputs {', '.join(PLANT_OUTPUTS)}")
     plant.check_names([PLANT_INPUT], ("input",))
     plant.check_names(list(PLANT_OUTPUTS), ("output",))
 
