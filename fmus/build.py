@@ -65,7 +65,7 @@ MODEL_DESCRIPTION = "modelDescription.xml"
 HASH_LENGTH = 12
 INT32 = (-2**31, 2**31 - 1)
 
-#: CoSimulation capability flags, as the slave behaves (DESIGN.md section 4)
+#: CoSimulation capability flags, as the slave behaves (docs/fmus.md)
 CAPABILITIES = {
     "needsExecutionTool": "false",
     "canHandleVariableCommunicationStepSize": "true",
@@ -93,7 +93,6 @@ CAPABILITIES_3 = {
     "canReturnEarlyAfterIntermediateUpdate": "false",
     "hasEventMode": "false",
 }
-DEFAULT_EXPERIMENT = {"startTime": "0.0", "stopTime": "40.0", "stepSize": "0.001"}
 
 # SI base-unit exponents (FMI 2.0 BaseUnit attributes) of the symbols the models use
 _SYMBOLS: dict[str, dict[str, int]] = {
@@ -205,6 +204,13 @@ def _is_dimensionless(unit: str) -> bool:
 
 
 # -- modelDescription ------------------------------------------------------------------
+def default_experiment(model_class) -> dict[str, str]:
+    """The benchmark's run (:mod:`fmus.models.paper`: STOP_TIME, STEP) as the FMU's
+    DefaultExperiment, read from the models package the FMU bundles."""
+    paper = importlib.import_module(f"{model_class.__module__.rpartition('.')[0]}.paper")
+    return {"startTime": "0.0", "stopTime": repr(float(paper.STOP_TIME)), "stepSize": repr(float(paper.STEP))}
+
+
 def _fix_model_description(xml: bytes, model_class, build_hash: str) -> bytes:
     """pythonfmu's modelDescription made exact and honest (lxml, no string templates)."""
     from lxml import etree
@@ -230,7 +236,7 @@ def _fix_model_description(xml: bytes, model_class, build_hash: str) -> bytes:
         anchor = root.find("LogCategories")
         if anchor is None:
             anchor = root.find("UnitDefinitions") if root.find("UnitDefinitions") is not None else cs
-        anchor.addnext(etree.Element("DefaultExperiment", DEFAULT_EXPERIMENT))
+        anchor.addnext(etree.Element("DefaultExperiment", default_experiment(model_class)))
     _write_structure(root.find("ModelStructure"), model_class, variables)
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
@@ -320,7 +326,7 @@ def _fix_model_description3(xml: bytes, model_class, build_hash: str) -> bytes:
                      causality="independent", variability="continuous", description="simulation time")
     _write_units(root, cs, units)
     if root.find("DefaultExperiment") is None:
-        model_variables.addprevious(etree.Element("DefaultExperiment", DEFAULT_EXPERIMENT))
+        model_variables.addprevious(etree.Element("DefaultExperiment", default_experiment(model_class)))
     structure = root.find("ModelStructure")
     structure.clear()  # every output with its exact direct dependencies (value references)
     for i, v in enumerate(variables):
@@ -388,11 +394,6 @@ def _recorded(fmu: Path) -> dict | None:
             return json.loads(zf.read(BUILD_INFO))
     except (OSError, KeyError, ValueError, zipfile.BadZipFile):
         return None
-
-
-def _recorded_hash(fmu: Path) -> str | None:
-    info = _recorded(fmu)
-    return None if info is None else info.get("hash")
 
 
 def _up_to_date(fmu: Path, build_hash: str, fmi_version: int, standalone: dict | None) -> bool:

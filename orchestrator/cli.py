@@ -174,6 +174,8 @@ def _add_run(sub) -> None:
 
 
 def _add_sweep(sub) -> None:
+    from .study.experiment import STOP_TIME
+
     p = sub.add_parser("sweep", help="a Monte Carlo or grid study: the comparison over plant variations, "
                                      "locally or on a Dask cluster")
     p.add_argument("system", nargs="?", default=DEFAULT_SYSTEM, help=f"the system file (default {DEFAULT_SYSTEM})")
@@ -185,7 +187,8 @@ def _add_sweep(sub) -> None:
     p.add_argument("--samples", type=_positive_int, default=20, help="samples (lhs, mc; default 20)")
     p.add_argument("--levels", type=_positive_int, default=3, help="grid points per range (default 3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the design (default 0)")
-    p.add_argument("--stop-time", type=_positive_float, default=40.0, help="seconds per run (default 40)")
+    p.add_argument("--stop-time", type=_positive_float, default=STOP_TIME,
+                   help=f"seconds per run (default {STOP_TIME:g})")
     p.add_argument("--study", metavar="STUDY.toml", help="the study in a file (the same keys)")
     p.add_argument("--out", default="results/sweep", help="output folder (default results/sweep)")
     p.add_argument("--executor", default="local", help="local (default) or dask://HOST:PORT")
@@ -206,7 +209,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _add_compare(sub) -> None:
-    from .study.experiment import REFERENCES, SCENARIOS
+    from .study.experiment import REFERENCES, SCENARIOS, STOP_TIME
 
     p = sub.add_parser("compare", help="the paper's comparison: AB, ABFO, ABFORO, oracle per scenario")
     p.add_argument("--scenario", choices=[*SCENARIOS, "all"], default="all")
@@ -217,7 +220,8 @@ def _add_compare(sub) -> None:
                    help="the nominal model every row but the oracle is told, e.g. results/identify/controller.ssv")
     p.add_argument("--out", default="results/compare", help="output folder (default results/compare)")
     p.add_argument("--system", default=DEFAULT_SYSTEM, help=f"system file (default {DEFAULT_SYSTEM})")
-    p.add_argument("--stop-time", type=_positive_float, default=40.0, help="seconds per run (default 40)")
+    p.add_argument("--stop-time", type=_positive_float, default=STOP_TIME,
+                   help=f"seconds per run (default {STOP_TIME:g})")
     p.add_argument("--jobs", type=_positive_int, help="parallel processes (default: one per core)")
     p.add_argument("--backend", choices=["fmu", "inprocess"], default="fmu")
     p.set_defaults(func=_cmd_compare)
@@ -276,7 +280,7 @@ def main(argv: list[str] | None = None) -> None:
     signals.install()  # first: from here on SIGINT/SIGTERM stop at the next safe point (cosim/signals.py)
     status = run(argv)
     # pythonfmu's shared library can abort the interpreter during its own clean-up at
-    # exit (a use-after-free in its finalization; DESIGN.md section 8). Everything the
+    # exit (a use-after-free in its finalization; docs/departures.md). Everything the
     # command writes is flushed and closed by now, so leave without running the
     # interpreter's finalization: the exit status is then the command's, every time.
     sys.stdout.flush()

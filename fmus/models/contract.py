@@ -36,6 +36,7 @@ from collections import namedtuple
 from typing import Any, ClassVar, Sequence
 
 from .errors import InputError, ParameterError, StateError
+from .paper import STEP
 from .params import Params
 
 __all__ = ["Variable", "Input", "Output", "Interface", "Model"]
@@ -124,7 +125,7 @@ class Model:
             raise TypeError(f"{cls.__name__} offers the {cls.interface.name} interface but does not declare "
                             f"{', '.join(cls.interface.missing_from(cls))} as it does")
 
-    def __init__(self, params: Params | None = None, *, start_time: float = 0.0, step: float = 1e-3):
+    def __init__(self, params: Params | None = None, *, start_time: float = 0.0, step: float = STEP):
         if params is None:
             params = self.Params()
         elif not isinstance(params, self.Params):

@@ -1,8 +1,9 @@
 """Adaptive back-stepping controller with dual friction observer (paper eqs. 7-40).
 
 With h(v) = |v| / g(v) (nominal g), alpha_3 = sigma_0 alpha_1, alpha_4 = alpha_1 + alpha_2
-(DESIGN.md section 2; the OCR's garbled hats and dots read consistently with the
-Lyapunov derivation, which tests/test_controller.py checks numerically):
+(docs/models.md, "How the paper's equations are read": the OCR's garbled hats and dots
+read consistently with the Lyapunov derivation, which tests/test_controller.py checks
+numerically):
 
     y_1 = q - q_d              a_1 = q_d' - k_1 y_1          y_2 = q' - a_1
     a_1' = q_d'' - k_1 (q' - q_d')
@@ -26,8 +27,7 @@ of friction and disturbance still leaves. ``oracle_form = 1`` is the former orac
 kept for comparison: the plant's bristle state (input z_ff) in place of both z_hat,
 no injection, no adaptation, T_d_ff in place of T_d_hat + E_hat; it is no floor (it
 lacks the injection's feedback, and its true z does not share the encoder's error as
-the observers' z_hat does: 4-9 % above ABFO in S1 on R1 and on R3, up to 17 % above
-ABFORO; see the README).
+the observers' z_hat does: docs/benchmark.md, "The oracle", gives the numbers).
 
 The three terms of T_f_hat, alpha0_hat z0_hat, -alpha3_hat h z1_hat and alpha4_hat q'
 (outputs T_f_z0_hat, T_f_z1_hat, T_f_v_hat), are the regressors of the adaptive laws
@@ -53,7 +53,7 @@ from __future__ import annotations
 import dataclasses
 from typing import NamedTuple
 
-from .paper import K_AMP, K_T, V_MAX
+from .paper import K_AMP, K_T, STEP, V_MAX
 from .contract import Input, Model, Output
 from .friction import LuGre, phi1
 from .nominal import NominalParams
@@ -97,7 +97,7 @@ class ControllerParams(Params):
     # actuator
     u_max: float = param(V_MAX * K_AMP * K_T, "N.m", "torque command saturation (actuator full scale)",
                          gt=0.0)
-    sample_time: float = param(1e-3, "s", "control step assumed for the first sample (then: the last step size)", gt=0.0)
+    sample_time: float = param(STEP, "s", "control step assumed for the first sample (then: the last step size)", gt=0.0)
 
     # derived nominal values -------------------------------------------------
     @property

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from .paper import J as J_PAPER
+from .paper import J as J_PAPER, STEP
 from .params import Params, param
 
 __all__ = ["DobParams", "BinomialLowPass", "DisturbanceObserver", "chain_zoh"]
@@ -115,7 +115,7 @@ class DisturbanceObserver:
     :meth:`update` takes them after q, :meth:`filtered` gives Q of them.
     """
 
-    def __init__(self, params: DobParams = DobParams(), T: float = 1e-3, q0: float = 0.0, J: float = J_PAPER,
+    def __init__(self, params: DobParams = DobParams(), T: float = STEP, q0: float = 0.0, J: float = J_PAPER,
                  extra: int = 0):
         self.params = params
         self.J = float(J)

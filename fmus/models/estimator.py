@@ -1,5 +1,5 @@
 """The lumped-uncertainty estimator: DEKF-trained recurrent network with a disturbance
-observer (paper section 3, Fig. 4; DESIGN.md section 3).
+observer (paper section 3, Fig. 4; docs/models.md, the estimator).
 
 Each sample n, with measured q(n), q_dot(n):
 
@@ -56,10 +56,11 @@ __all__ = ["EstimatorParams", "DekfRnnEstimator"]
 @dataclasses.dataclass(frozen=True)
 class EstimatorParams(Params):
     """Estimator settings. Defaults tuned in the closed loop (R1, 40000 counts/rev,
-    12-bit DAC; tests/test_estimator.py and the README give the numbers):
+    12-bit DAC; tests/test_estimator.py and docs/models.md give the numbers):
 
-    - the DOB cutoff is 20 rad/s, below DESIGN.md's 50: J s^2 Q(s) amplifies encoder
-      quantization by omega^3, and the network only needs the slow, systematic part;
+    - the DOB cutoff is 20 rad/s, below the ~50 rad/s a third-order Q(s) allows at
+      40000 counts/rev: J s^2 Q(s) amplifies encoder quantization by omega^3, and the
+      network only needs the slow, systematic part;
     - the target is the DOB estimate with its least-squares fit on the friction
       regressors taken out (orthogonalize = 1, module docstring), fitted over a memory
       of 100 s (longer than the benchmark: a fixed combination of the regressors; with

@@ -1,7 +1,11 @@
-"""The rig of the paper (Tables 1 and 2): the one place its numbers are written.
+"""The rig of the paper (Tables 1 and 2) and the benchmark's experiment: the one place
+their numbers are written.
 
 Every default that comes from the ball-screw rig (the plant's truth, the controller's
-nominal model, the inertia the observers assume) refers to these constants.
+nominal model, the inertia the observers assume) refers to these constants, and so
+does everything that runs the benchmark's experiment (the FMUs' and the system file's
+DefaultExperiment, the models' expected step, ``cosim compare`` and ``cosim sweep``,
+the metrics window, the identification's step).
 """
 from __future__ import annotations
 
@@ -23,6 +27,10 @@ V_MAX = 10.0                    # V, D/A range +-10 V
 ENCODER_PULSES = 10000          # pulses/rev (ITD 21 B14)
 COUNTS_PER_REV = 4 * ENCODER_PULSES  # x4 quadrature decoding
 COUNTER_BITS = 32               # PCL-833 counter width
+# The benchmark's experiment (the paper's comparison made repeatable; the paper states no step or span)
+STEP = 1e-3                          # s, control and communication step
+STOP_TIME = 40.0                     # s, one run
+WINDOW = (STOP_TIME / 2, STOP_TIME)  # s, the metrics window: the second half (the adaptation's start excluded)
 
 
 def inertia(description: str, default: float = J):

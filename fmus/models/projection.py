@@ -32,8 +32,8 @@ class ForgettingRls:
     residual e(n); ``theta`` and ``P`` read as arrays (copies), lambda is ``forgetting``.
 
     The state is kept in plain Python floats (lists): with m = 3 regressors a step is a
-    few dozen multiply-adds, and numpy's per-call cost was most of the time (a step took
-    7.3 us with numpy arrays, 4.4 us like this; bench figures in the README).
+    few dozen multiply-adds, and numpy's per-call cost was most of the time
+    (docs/benchmark.md, "Performance", has the figures).
     """
 
     def __init__(self, n: int, forgetting: float, p0: float, p_max: float | None = None):

@@ -5,8 +5,8 @@ Two streams run the same (shared) weights:
 - the *prediction* stream gives T_d_hat(n) from the current inputs, for the
   controller, and never learns;
 - the *training* stream runs on inputs aligned with the target, which may lag
-  (the disturbance observer's estimate arrives late: DESIGN.md section 3 says to
-  train on inputs delayed the same way, or the network learns the lag), and carries
+  (the disturbance observer's estimate arrives late: trained on undelayed inputs the
+  network learns the lag, docs/models.md), and carries
   the RTRL sensitivities; each of its samples is one DEKF update of the weights.
 
 Each stream has its own hidden state, because they see different input sequences.
@@ -25,7 +25,7 @@ tests/test_rnn_dekf.py (0.02 tanh(v/0.05) - 0.01 v plus a drifting offset, noise
 
 - sizes 3 / 6 / 4 (93 weights, 11 groups of at most 10): e.g. q', q and one more
   signal in; 6 recurrent neurons give the hidden dynamics, 4 shape the nonlinearity;
-  one predict + train costs about 30 us (bench/bench_dekf.py). 8 / 6 (157 weights)
+  bench/bench_dekf.py measures one predict + train. 8 / 6 (157 weights)
   did somewhat better in one sweep.
 - output_scale 0.05 N.m: the middle of the expected range, so weights stay O(1);
   0.1 and 0.2 learned worse.

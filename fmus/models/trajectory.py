@@ -2,7 +2,7 @@
 
 Shapes: 0 sine, 1 multisine (Schroeder phases, low crest factor), 2 smooth
 point-to-point (minimum-jerk moves back and forth with dwell). The benchmark's
-references R1-R3 (DESIGN.md section 6) are parameter sets of the study
+references R1-R3 (docs/benchmark.md) are parameter sets of the study
 (:mod:`orchestrator.study.experiment`).
 """
 from __future__ import annotations

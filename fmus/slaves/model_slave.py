@@ -8,7 +8,7 @@ FMI-independent part (load checks, errors, get/set, state) is :mod:`.core`, shar
 with the FMI 3.0 slave (model_slave3.py).
 
 Behaviour of pythonfmu 0.7.0's C++ layer that shapes this class (measured, see
-tests/test_fmus.py and DESIGN.md section 8):
+tests/test_fmus.py and docs/fmus.md, "Logging and errors"):
 
 * A Python exception in any callback becomes fmi2Fatal (its repr is logged with status
   fatal); after a second one the instance is corrupt and a later call (fmi2Terminate)

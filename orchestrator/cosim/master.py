@@ -180,7 +180,6 @@ class Master:
             comp.set_start_values(start_values.get(comp.name, {}))
         for comp in self.components:
             comp.initialize(start_time, stop_time)
-        self.time = start_time
 
     def schedule(self, record: Sequence[str]) -> Schedule:
         """The phases of one exchange for these recorded "comp.var" names (checked)."""

@@ -301,10 +301,6 @@ def _span(desc: SystemDescription, stop_time, step) -> tuple[float, float]:
     return stop, h
 
 
-def _is_mat(output) -> bool:
-    return output is not None and Path(output).suffix.lower() == ".mat"
-
-
 def _run_info(path, backend, algorithm, h, start, stop, parameter_sets, system) -> dict[str, Any]:
     return {
         "system": str(path), "backend": backend, "algorithm": algorithm, "step": h,

@@ -1,6 +1,6 @@
 """``cosim compare``: the paper's comparison on the FMUs through the master.
 
-Every requested scenario runs AB, ABFO, ABFORO and the oracle (DESIGN.md section 6)
+Every requested scenario runs AB, ABFO, ABFORO and the oracle (docs/benchmark.md)
 from the shipped system file, each run's start values from
 :func:`.experiment.run_values`; runs go to parallel processes when the machine has
 cores to spare. Writes DIR/results.json, DIR/report.md and the figures (PNG) in the
@@ -64,7 +64,7 @@ def compare(scenarios: Sequence[str] = tuple(SCENARIOS), reference: str | Sequen
             nominal: dict | None = None) -> dict:
     """Run the comparison and write DIR/results.json and the report; returns the results.
 
-    ``reference``: one of R1-R3 (DIR/results.json in DESIGN.md's shape), or ``"all"``, a
+    ``reference``: one of R1-R3 (DIR/results.json in the shape docs/cli.md gives), or ``"all"``, a
     comma-separated text or a sequence of them: every reference's runs share one pool of
     processes, each reference gets DIR/<reference>/ (results.json, report.md, figures) and
     DIR/results.json holds them all under ``"references"``, with DIR/report.md the tables.

@@ -1,9 +1,9 @@
-"""The paper's experiment, defined once (DESIGN.md section 6).
+"""The paper's experiment, defined once (docs/benchmark.md).
 
 Everything the comparison is made of lives here and nowhere else: the system's
 components and connections, the references R1-R3, the scenarios S1-S4, the modes and
-the oracle rule, the step, the span, the metrics window and the claims that must
-hold. The SSP writer (:mod:`.systems`), the in-process runner (:mod:`.runner`),
+the oracle rule, the claims that must hold, and (from :mod:`fmus.models.paper`, where
+the FMUs read them too) the step, the span and the metrics window. The SSP writer (:mod:`.systems`), the in-process runner (:mod:`.runner`),
 ``cosim compare`` (:mod:`.compare`), and the sweeps and the HIL adapter use these
 tables; a run of the study is a set of start values ("component.variable" -> value)
 applied to one system, never a code path of the master.
@@ -16,14 +16,11 @@ from typing import Any, Mapping
 import numpy as np
 
 from fmus.models.controller import AB, ABFO, ABFORO, ORACLE
+from fmus.models.paper import STEP, STOP_TIME, WINDOW
 from fmus.models.plant import PlantParams
 from fmus.models.trajectory import SINE
 
 from orchestrator.cosim.errors import UsageError
-
-STEP = 1e-3
-STOP_TIME = 40.0
-WINDOW = (20.0, 40.0)
 
 #: component name in the shipped systems -> model identifier
 COMPONENTS = {"trajectory": "Trajectory", "plant": "BallScrewPlant", "controller": "BacksteppingController",
@@ -86,7 +83,7 @@ SCENARIO_TEXT = {
 MODES: dict[str, int] = {"AB": AB, "ABFO": ABFO, "ABFORO": ABFORO, "oracle": ORACLE}
 DEFAULT_MODE = "ABFORO"  # the system file's default parameter set
 
-#: the claims of DESIGN.md section 6 (the raised goal of 2026-12):
+#: the claims (docs/benchmark.md; the raised goal of 2026-12):
 #: (scenario, mode, versus, factor, references it is claimed on; None = every reference)
 CLAIMS = [(s, "ABFO", "AB", 0.5, None) for s in ("S1", "S2", "S3")] + [
     (s, "ABFORO", "ABFO", 1.01, None) for s in SCENARIOS] + [
