@@ -67,7 +67,7 @@ def main() -> int:
         print(f"  identified nominal model   {ident:.4e}   ({ident / paper:.3f} x paper, need <= 0.8)")
         print(f"  true plant's friction      {true:.4e}   (identified / true = {ident / true:.3f}, need <= 1.2)")
     sys.stdout.flush()
-    os._exit(0)  # pythonfmu's exit-path bug (DESIGN.md section 8) when FMUs were loaded
+    os._exit(0)  # pythonfmu's exit-path bug (docs/fmus.md) when FMUs were loaded
 
 
 if __name__ == "__main__":

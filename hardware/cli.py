@@ -1,4 +1,4 @@
-"""The hardware commands of ``cosim``: ``hil``, ``rig`` and ``shadow`` (DESIGN.md section 5)."""
+"""The hardware commands of ``cosim``: ``hil``, ``rig`` and ``shadow`` (docs/cli.md)."""
 from __future__ import annotations
 
 import argparse

@@ -1,6 +1,6 @@
 """Soft real time for a hardware-in-the-loop run: SCHED_FIFO, locked memory, no gc pauses.
 
-Measured on these machines (DESIGN.md section 7): p99 lateness ~0.1 ms with SCHED_FIFO
+Measured on the development machines: p99 lateness ~0.1 ms with SCHED_FIFO
 and ~5 ms without under load; a full gc pass costs ~6 ms. :class:`RealTime` asks for
 each and, when the system refuses (non-root users, containers), goes on without it and
 says so in one line, with what to do.

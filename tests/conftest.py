@@ -10,7 +10,7 @@ It happens in every process that instantiated such an FMU, whether the instances
 freed or not. Whether it then aborts depends on the heap: usually not, sometimes a
 later destructor trips over the corruption (caught once in a core dump: "corrupted
 double-linked list" in OpenBLAS's destructor, SIGABRT), after all tests have been
-reported as passed (DESIGN.md section 8). Pre-importing packages only changes the heap
+reported as passed (docs/fmus.md, "Exit"). Pre-importing packages only changes the heap
 layout; it cannot remove the bug.
 
 The remedy is to never run that destructor: once pytest has finished everything

@@ -8,7 +8,7 @@ from fmus.models import BallScrewPlant, PlantParams
 from fmus.models.controller import BacksteppingController, ControllerParams
 from fmus.models.trajectory import Trajectory, TrajectoryParams
 
-R1 = TrajectoryParams(amplitude=0.05, frequency=0.2)  # 0.05 sin(2 pi 0.2 t), DESIGN.md section 6
+R1 = TrajectoryParams(amplitude=0.05, frequency=0.2)  # 0.05 sin(2 pi 0.2 t), docs/benchmark.md
 
 
 def hand_written_loop(n: int, *, jacobi: bool = False, dt: float = 1e-3, plant: PlantParams = PlantParams(),

@@ -1,5 +1,5 @@
 """The paper's comparison on the in-process loop, reference R1: 40000 counts/rev, 12-bit
-DAC, 40 s, RMS of the true position error over t in [20, 40] s (DESIGN.md section 6).
+DAC, 40 s, RMS of the true position error over t in [20, 40] s (docs/benchmark.md).
 R2 and R3 are in test_benchmark_references.py, the second seed of the network in
 test_benchmark_second_seed.py (three files, so that both cores share the 50 runs).
 

@@ -24,7 +24,7 @@ def test_the_network_does_not_hurt_anywhere(table, reference, scenario):
 
 @pytest.mark.parametrize("reference", REFERENCES)
 def test_on_faster_references_S4_is_at_the_floor_above_the_claimed_0_7(table, reference):
-    # DESIGN.md's raised goal, ABFORO <= 0.7 x ABFO in S4 on every reference, is not met on
+    # the raised goal (docs/benchmark.md), ABFORO <= 0.7 x ABFO in S4 on every reference, is not met on
     # R2 and R3, and cannot be by an estimate of T_d: the oracle, which feeds the true
     # T_d forward, reaches only 0.87 (R2) and 0.93 (R3) of ABFO there (seed 1: 0.84,
     # 0.93); what is left is the disturbance-free error of the same law (oracle in S1:

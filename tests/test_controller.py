@@ -103,7 +103,7 @@ def largest_rise(V):
 
 
 def test_lyapunov_function_does_not_increase():
-    # the laws of DESIGN.md section 2 make dV_4/dt = -k1 y1^2 - k2 y2^2 - ... <= 0;
+    # the laws as docs/models.md reads them make dV_4/dt = -k1 y1^2 - k2 y2^2 - ... <= 0;
     # discretized at 0.1 ms V_4 must not rise by more than 1e-5 of V_4(0) (measured 2.4e-7)
     V = lyapunov_run()
     assert V[-1] < 0.8 * V[0]  # measured 0.6: the parameter errors decay only with excitation

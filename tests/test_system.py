@@ -72,7 +72,7 @@ def test_fmus_through_the_master_equal_the_in_process_loop(system, algorithm):
 
 def test_in_process_system_equals_the_hand_written_loop(system):
     # the system file in process (its connections, its S2 and AB parameter sets) against the
-    # loop written out by hand with S2's plant (friction x1.4, DESIGN.md section 6) and AB;
+    # loop written out by hand with S2's plant (friction x1.4, docs/benchmark.md) and AB;
     # 1e-12: the components see t_n + h where the hand loop has (n + 1) h (one ulp)
     from fmus.models import PlantParams
 
