@@ -1,4 +1,4 @@
-"""The exceptions of the DCP layer (one module for the package, STYLE.md).
+"""The exceptions of the DCP layer (one module for the package).
 
 Every message says what went wrong, where (PDU, slave address, field) and, where there
 is one, what to do about it.
