@@ -109,6 +109,9 @@ def test_the_plants_step_is_the_pure_substep():
     # a constant T_d is the function that returns it; T_d enters the momentum as the midpoint value
     x = (1e-3, 0.05, 1e-4, 0.2, 1e-4, f, J)
     assert substep(*x, 0.01) == substep(*x, lambda t, q: 0.01) and substep(*x, 0.01)[3] == 0.01
+    # a constant T_d opposes u_a in the predictor and in the momentum alike: u_a - T_d with no T_d
+    moved = substep(1e-3, 0.05, 1e-4, 0.2 - 0.01, 1e-4, f, J, 0.0)
+    assert substep(*x, 0.01)[:3] == pytest.approx(moved[:3], rel=1e-13, abs=1e-19)
 
 
 def test_ripple_disturbance_matches_radau():

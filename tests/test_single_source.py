@@ -211,3 +211,72 @@ def test_a_new_scenario_shows_up_or_a_test_fails(changed):
     _run(src, "docs/tables.py")
     assert "| plant | `S5` | S2 and S4 together |" in (src / "docs" / "systems.md").read_text()
     assert "| `T_c` | 0.0901 |" in (src / "docs" / "models.md").read_text()
+
+
+# -- the nominal model in a system file ------------------------------------------------------
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory) -> Path:
+    from fmus.build import build_all
+    from orchestrator.study.systems import build_system
+
+    out = tmp_path_factory.mktemp("nominal_system")
+    return build_system(build_all(out / "dist")[0].parent, out / "ballscrew.ssp")
+
+
+def test_the_nominal_model_is_set_once_in_a_system(shipped, caplog):
+    # the system's own parameter set "nominal" (SSP: a system-level binding mapped onto
+    # hierarchical names) puts one value on every component parameter that is it
+    from fmus.models import NominalParams
+    from orchestrator.cosim.errors import UsageError
+    from orchestrator.cosim.ssp import SSPArchive
+    from orchestrator.cosim.system import open_system
+    from orchestrator.study.experiment import nominal_targets
+
+    with SSPArchive(shipped) as desc:
+        (nominal,) = desc.system_parameters
+        assert nominal.values == NominalParams().flat() and nominal.targets == nominal_targets()
+        assert nominal.targets["J"] == ["controller.J", "estimator.J"]
+    with open_system(shipped, "inprocess", [], {"nominal.J": 0.3, "nominal.T_c": 0.09}) as system:
+        s = system.start_values
+        assert (s["controller"]["J"], s["estimator"]["J"], s["controller"]["T_c"]) == (0.3, 0.3, 0.09)
+        assert (s["plant"]["J"], s["plant"]["T_c"]) == (0.246, 0.088)  # the truth stays
+    with open_system(shipped, "inprocess", ["oracle-S2"], {}) as system:  # a selected set wins over it
+        assert system.start_values["controller"]["T_c"] == pytest.approx(0.1232, rel=1e-15)
+    with pytest.raises(UsageError, match=r"^--set nominal.k_1: the system's nominal set has no k_1; known: J, T_c"):
+        with open_system(shipped, "inprocess", [], {"nominal.k_1": 30.0}):
+            pass
+    caplog.clear()
+    with open_system(shipped, "inprocess", [], {"controller.J": 0.3}):  # set apart: said once
+        pass
+    assert [r.getMessage() for r in caplog.records] == [
+        "controller.J = 0.3, estimator.J = 0.246 are one parameter of the system (nominal.J) but differ; "
+        "set nominal.J to change them together"]
+
+
+def test_the_study_takes_the_nominal_model_once():
+    from orchestrator.cosim.errors import UsageError
+    from orchestrator.study.experiment import run_values
+
+    abfo = run_values("S1", "R1", "ABFO", {"nominal.J": 0.3, "controller.k_1": 25.0})
+    assert (abfo["controller.J"], abfo["estimator.J"], abfo["controller.k_1"]) == (0.3, 0.3, 25.0)
+    assert "nominal.J" not in abfo
+    # the nominal model is what every row but the oracle is told; the oracle is told the truth
+    oracle = run_values("S2", "R1", "oracle", {"nominal.T_c": 0.09}, nominal={"nominal.J": 0.3})
+    assert oracle["controller.T_c"] == pytest.approx(0.1232, rel=1e-15) and "controller.J" not in oracle
+    with pytest.raises(UsageError, match="the nominal model has no k_9"):
+        run_values("S1", "R1", "AB", {"nominal.k_9": 1.0})
+
+
+def test_a_system_parameter_binding_without_a_mapping(tmp_path):
+    # SSP 1.0: a system-level binding's names are hierarchical (component.variable); a
+    # name that matches no component's variable is ignored
+    from orchestrator.cosim.ssp import ComponentDescription, SystemDescription, read_ssd, ssd_document, ssv_document
+
+    desc = SystemDescription("s", [ComponentDescription("a", "resources/A.fmu")], [])
+    ssd = ssd_document(desc).replace(b"<ssd:Elements>", b'<ssd:ParameterBindings><ssd:ParameterBinding '
+                                     b'source="p.ssv"/></ssd:ParameterBindings><ssd:Elements>')
+    (tmp_path / "SystemStructure.ssd").write_bytes(ssd)
+    (tmp_path / "p.ssv").write_bytes(ssv_document("p", {"a.k": 2.0, "b.k": 3.0, "loose": 1.0}))
+    read = read_ssd(tmp_path / "SystemStructure.ssd")
+    assert read.system_parameters[0].targets == {"a.k": ["a.k"]}
+    assert read.start_values() == {"a": {"k": 2.0}}

@@ -177,6 +177,15 @@ class Params:
             node[leaf] = value
         return _build(cls, nested)
 
+    @classmethod
+    def flat_names_in(cls, record: type) -> dict[str, str]:
+        """The flat parameters that come from a group of type ``record``: flat name here ->
+        flat name inside the record (the controller's ``{"J": "J", "T_c": "T_c", ...}``
+        for :class:`.nominal.NominalParams`)."""
+        inner = {fp.path: name for name, fp in record.flat_params().items()}
+        groups = {f.name for f in dataclasses.fields(cls) if "group" in f.metadata and f.metadata["group"].record is record}
+        return {name: inner[fp.path[1:]] for name, fp in cls.flat_params().items() if fp.path[0] in groups}
+
     def flat(self) -> dict[str, Any]:
         """The flat values of this record (the inverse of :meth:`from_flat`)."""
         return {name: _get(self, fp.path) for name, fp in self.flat_params().items()}

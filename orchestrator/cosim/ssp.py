@@ -10,6 +10,15 @@ A component may carry several named parameter sets (variants): the first is the
 default, the others are selected by name (``cosim run --parameter-set S2``; libcosim's
 ``parameterSetName``). The shipped system carries S1-S4 on the plant, R1-R3 on the
 trajectory and the modes on the controller.
+
+The system itself may carry parameters (:class:`SystemParameters`): a system-level
+``ParameterBinding`` whose ``ParameterMapping`` maps each of its values to the
+hierarchical names of component parameters (SSP 1.0: ``controller.J``), so that one
+value sets several (the shipped system's ``nominal`` set: the nominal model the
+controller and the estimator share). They apply after the components' default sets and
+before the selected ones; ``--set nominal.J=0.3`` sets every target. libcosim and
+fmpy.ssp read the file and ignore them (their components' default sets hold the same
+values).
 """
 from __future__ import annotations
 
@@ -30,6 +39,7 @@ NS = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+    "ssm": "http://ssp-standard.org/SSP1/SystemStructureParameterMapping",
 }
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 OSP_ANNOTATION = "com.opensimulationplatform"
@@ -63,6 +73,28 @@ class ComponentDescription:
 
 
 @dataclass
+class SystemParameters:
+    """Parameters of the system, each bound to one or more component parameters."""
+
+    name: str                           # also the prefix of an override: NAME.PARAM=value
+    values: dict[str, Any]              # PARAM -> value
+    targets: dict[str, list[str]]       # PARAM -> ["component.variable", ...]
+    source: str | None = None           # the .ssv inside the system
+    mapping: str | None = None          # the .ssm inside the system
+    types: dict[str, str] = field(default_factory=dict)
+
+    def expand(self, values: dict[str, Any]) -> dict[str, Any]:
+        """{"J": 0.3} -> {"controller.J": 0.3, "estimator.J": 0.3}; a UsageError for a name it lacks."""
+        out: dict[str, Any] = {}
+        for param, value in values.items():
+            if param not in self.targets:
+                raise UsageError(f"--set {self.name}.{param}: the system's {self.name} set has no {param}; "
+                                 f"known: {', '.join(self.targets)}")
+            out.update({target: value for target in self.targets[param]})
+        return out
+
+
+@dataclass
 class SystemDescription:
     name: str
     components: list[ComponentDescription]
@@ -72,6 +104,16 @@ class SystemDescription:
     step: float | None = None
     root: Path | None = None  # the folder the sources are relative to
     from_archive: bool = False  # an .ssp archive: every source must be inside it
+    system_parameters: list[SystemParameters] = field(default_factory=list)
+
+    def expand(self, values: dict[str, Any]) -> dict[str, Any]:
+        """"comp.var" -> value with the system's own parameters ("nominal.J") put on their targets."""
+        sets = {sp.name: sp for sp in self.system_parameters}
+        out: dict[str, Any] = {}
+        for full, value in values.items():
+            head, _, param = full.partition(".")
+            out.update(sets[head].expand({param: value}) if head in sets else {full: value})
+        return out
 
     def parameter_set_names(self) -> list[str]:
         seen: list[str] = []
@@ -88,16 +130,16 @@ class SystemDescription:
         if unknown:
             raise UsageError(f"no parameter set {unknown[0]!r} in {self.name!r}; "
                              f"available: {', '.join(self.parameter_set_names())}")
-        out: dict[str, dict[str, Any]] = {}
+        out = {c.name: dict(c.parameter_sets[0].values) if c.parameter_sets else {} for c in self.components}
+        for sp in self.system_parameters:
+            for full, value in sp.expand(sp.values).items():
+                comp, _, var = full.partition(".")
+                out.setdefault(comp, {})[var] = value
         for c in self.components:
-            values: dict[str, Any] = {}
-            if c.parameter_sets:
-                values.update(c.parameter_sets[0].values)
             for name in selected:
                 for s in c.parameter_sets:
                     if s.name == name:
-                        values.update(s.values)
-            out[c.name] = values
+                        out[c.name].update(s.values)
         return out
 
 
@@ -116,11 +158,25 @@ def ssv_document(name: str, values: dict[str, Any], types: dict[str, str] | None
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
+def ssm_document(targets: dict[str, list[str]]) -> bytes:
+    """An SSM parameter mapping: each source parameter to each of its targets."""
+    root = etree.Element(_q("ssm", "ParameterMapping"), nsmap={"ssm": NS["ssm"]}, version="1.0")
+    for source, names in targets.items():
+        for target in names:
+            etree.SubElement(root, _q("ssm", "MappingEntry"), source=source, target=target)
+    return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+
+
 def ssd_document(system: SystemDescription) -> bytes:
     root = etree.Element(_q("ssd", "SystemStructureDescription"),
                          nsmap={k: NS[k] for k in ("ssd", "ssc", "ssv", "osp")},
                          version="1.0", name=system.name)
     sys_el = etree.SubElement(root, _q("ssd", "System"), name=system.name)
+    if system.system_parameters:
+        pb = etree.SubElement(sys_el, _q("ssd", "ParameterBindings"))
+        for sp in system.system_parameters:
+            b = etree.SubElement(pb, _q("ssd", "ParameterBinding"), source=sp.source)
+            etree.SubElement(b, _q("ssd", "ParameterMapping"), source=sp.mapping)
     elements = etree.SubElement(sys_el, _q("ssd", "Elements"))
     for comp in system.components:
         c = etree.SubElement(elements, _q("ssd", "Component"), name=comp.name, type=FMU_TYPE, source=comp.source)
@@ -159,6 +215,9 @@ def write_ssp(path: str | Path, system: SystemDescription, files: dict[str, Path
         for comp in system.components:
             for ps in comp.parameter_sets:
                 z.writestr(ps.source, ssv_document(ps.name, ps.values, ps.types))
+        for sp in system.system_parameters:
+            z.writestr(sp.source, ssv_document(sp.name, sp.values, sp.types))
+            z.writestr(sp.mapping, ssm_document(sp.targets))
         for arcname, local in files.items():
             z.write(local, arcname)
     tmp.replace(path)  # atomic: a half-written archive never has the final name
@@ -291,6 +350,48 @@ def _float(el, attr: str, default=None):
         raise UsageError(f"{attr}={v!r} is not a number in the system file") from None
 
 
+def _mapping(binding, base: Path, where: str) -> dict[str, list[str]] | None:
+    """A binding's ParameterMapping (a .ssm file or inline) as source -> targets, or None."""
+    m = binding.find("ssd:ParameterMapping", NS)
+    if m is None:
+        return None
+    if m.get("source") is not None:
+        path = base / m.get("source")
+        if not path.exists():
+            raise UsageError(f"{where} maps its parameters with {m.get('source')}, which is not in the system")
+        m = _parse(path, "SSM parameter mapping")
+    else:
+        m = m.find("ssm:ParameterMapping", NS)
+    targets: dict[str, list[str]] = {}
+    for entry in m.iterfind("ssm:MappingEntry", NS) if m is not None else ():
+        targets.setdefault(entry.get("source"), []).append(entry.get("target"))
+    return targets
+
+
+def _system_parameters(system, base: Path, ssd: Path, names: set[str]) -> list[SystemParameters]:
+    """The system-level parameter bindings (values on component parameters' hierarchical names)."""
+    out = []
+    for b in system.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+        src = b.get("source")
+        if src is not None:
+            if not (base / src).exists():
+                raise UsageError(f"{ssd}: the system binds {src}, which is not in the system")
+            ps = read_ssv(base / src)
+        else:
+            inline = b.find("ssd:ParameterValues/ssv:ParameterSet", NS)
+            if inline is None:
+                continue
+            ps = _parameter_set(inline, f"{ssd}: the system")
+        mapped = _mapping(b, base, f"{ssd}: the system's binding {src or 'inline'}") or {k: [k] for k in ps.values}
+        targets = {}  # as SSP says, a name that matches no component's variable is ignored
+        for param in ps.values:
+            found = [t for t in mapped.get(param, []) if t.partition(".")[0] in names and t.partition(".")[2]]
+            if found:
+                targets[param] = found
+        out.append(SystemParameters(ps.name, {k: ps.values[k] for k in targets}, targets, src, None))
+    return out
+
+
 def read_ssd(ssd: Path) -> SystemDescription:
     root = _parse(ssd, "SSP system description")
     if root.tag != _q("ssd", "SystemStructureDescription"):
@@ -335,12 +436,14 @@ def read_ssd(ssd: Path) -> SystemDescription:
                 raise UsageError(f"{ssd}: connection {ends[0]}.{ends[1]} -> {ends[2]}.{ends[3]} names "
                                  f"no component {e!r}")
         connections.append(ends)
+    system_parameters = _system_parameters(system, base, ssd, names)
     exp = root.find("ssd:DefaultExperiment", NS)
     step_el = root.find("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/osp:Algorithm/osp:FixedStepAlgorithm", NS)
     return SystemDescription(
         name=root.get("name") or system.get("name") or ssd.stem,
         components=components,
         connections=connections,
+        system_parameters=system_parameters,
         start_time=_float(exp, "startTime", 0.0),
         stop_time=_float(exp, "stopTime"),
         step=_float(step_el, "baseStepSize"),

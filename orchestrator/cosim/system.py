@@ -174,8 +174,10 @@ def open_system(path: str | Path, backend: str = "fmu", parameter_sets: Sequence
 
 
 def _start_values(desc, by_name, replace, parameter_sets, overrides) -> dict[str, dict[str, Any]]:
-    """The default sets, the selected sets, then the overrides; each checked against its variable."""
+    """The default sets, the system's own parameters, the selected sets, then the overrides
+    (``nominal.J`` on every target of the system's parameter); each checked against its variable."""
     start = desc.start_values(list(parameter_sets))
+    overrides = desc.expand(dict(overrides or {}))
     for name in replace:
         start[name] = {k: v for k, v in start.get(name, {}).items() if k in by_name[name].variables}
     for full, value in (overrides or {}).items():
@@ -188,7 +190,20 @@ def _start_values(desc, by_name, replace, parameter_sets, overrides) -> dict[str
         for var, value in values.items():
             if var in by_name[comp].variables:
                 by_name[comp].check_value(var, value)
+    _warn_if_split(desc, start)
     return start
+
+
+def _warn_if_split(desc: SystemDescription, start: dict[str, dict[str, Any]]) -> None:
+    """One warning when the targets of one system parameter were given different values
+    (e.g. controller.J and estimator.J, the one nominal inertia, set apart)."""
+    for sp in desc.system_parameters:
+        for param, targets in sp.targets.items():
+            seen = {t: start.get(t.partition(".")[0], {}).get(t.partition(".")[2]) for t in targets}
+            if len({v for v in seen.values() if v is not None}) > 1:
+                logging.getLogger("cosim").warning(
+                    "%s are one parameter of the system (%s.%s) but differ; set %s.%s to change them together",
+                    ", ".join(f"{t} = {v:g}" for t, v in seen.items()), sp.name, param, sp.name, param)
 
 
 def run_system(path: str | Path, *, stop_time: float | None = None, step: float | None = None,

@@ -15,7 +15,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from fmus.models import MODELS
 from fmus.models.controller import AB, ABFO, ABFORO, ORACLE
+from fmus.models.nominal import NominalParams
 from fmus.models.paper import STEP, STOP_TIME, WINDOW
 from fmus.models.plant import PlantParams
 from fmus.models.trajectory import SINE
@@ -97,6 +99,34 @@ _NOMINAL = ("T_c", "T_s", "q_dot_s", "sigma_0", "sigma_1", "sigma_2")
 _ESTIMATOR_ON = {mode: int(number in (ABFORO, ORACLE)) for mode, number in MODES.items()}
 
 
+#: the system's own parameter set of the nominal model: --set nominal.J=0.3 sets controller.J and estimator.J
+NOMINAL = "nominal"
+
+
+def nominal_targets() -> dict[str, list[str]]:
+    """Each parameter of the nominal model -> the component parameters that are it (every
+    component whose record has a NominalParams group): {"J": ["controller.J", "estimator.J"], ...}."""
+    targets: dict[str, list[str]] = {}
+    for component, identifier in COMPONENTS.items():
+        for flat, inner in MODELS[identifier].Params.flat_names_in(NominalParams).items():
+            targets.setdefault(inner, []).append(f"{component}.{flat}")
+    return targets
+
+
+def _expand_nominal(values: Mapping[str, float]) -> dict[str, float]:
+    """"nominal.J" -> "controller.J", "estimator.J"; other names as they are."""
+    targets, out = nominal_targets(), {}
+    for full, value in values.items():
+        head, _, name = full.partition(".")
+        if head != NOMINAL:
+            out[full] = value
+        elif name in targets:
+            out.update({t: value for t in targets[name]})
+        else:
+            raise UsageError(f"--set {full}: the nominal model has no {name}; known: {', '.join(targets)}")
+    return out
+
+
 def oracle_nominal(plant: Mapping[str, float]) -> dict[str, float]:
     """The oracle's nominal model: the plant's true friction at t = 0 (controller-relative)."""
     f = PlantParams.from_flat(plant).true_friction(0.0)
@@ -110,19 +140,23 @@ def run_values(scenario: str, reference: str, mode: str,
 
     The reference, the scenario and the mode, then ``nominal`` (what the controller is
     told, e.g. an identified model: every row but the oracle's, which is told the
-    truth), then the user's ``overrides``. The oracle's nominal model follows the plant's
-    true friction, including any plant override the user gave; explicit controller
-    overrides still win.
+    truth), then the user's ``overrides``. ``nominal.NAME`` (in either) is the nominal
+    model's NAME, on every component that shares it (``nominal.J``: controller.J and
+    estimator.J), and counts as ``nominal``. The oracle's nominal model follows the
+    plant's true friction, including any plant override the user gave; explicit
+    controller overrides still win.
     """
     for what, key, table in (("scenario", scenario, SCENARIOS), ("reference", reference, REFERENCES),
                              ("mode", mode, MODES)):
         if key not in table:
             raise UsageError(f"unknown {what} {key!r}; use one of {', '.join(table)}")
+    overrides = dict(overrides or {})
+    told = {**(nominal or {}), **{k: overrides.pop(k) for k in list(overrides) if k.startswith(NOMINAL + ".")}}
     values = {**_prefixed("trajectory", REFERENCES[reference]), **_prefixed("plant", SCENARIOS[scenario]),
               "controller.mode": MODES[mode], "estimator.enabled": _ESTIMATOR_ON[mode]}
     if mode != "oracle":
-        values.update(nominal or {})
-    values.update(overrides or {})
+        values.update(_expand_nominal(told))
+    values.update(overrides)
     if mode == "oracle":
         plant = {k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("plant.")}
         values = {**_prefixed("controller", oracle_nominal(plant)), **values}

@@ -11,18 +11,24 @@ is the default and lists every parameter of the component at its value:
 
 so ``cosim run systems/ballscrew.ssp --parameter-set S2 --parameter-set AB`` is the AB
 row of scenario S2, and libcosim's ``parameterSetName`` selects the same sets.
+
+The system's own parameter set ``nominal`` (resources/nominal.ssv, mapped by
+resources/nominal.ssm onto controller.J, controller.T_c .. sigma_2 and estimator.J) is
+the nominal model, once: ``--set nominal.J=0.3`` sets the inertia the controller and the
+estimator assume.
 """
 from __future__ import annotations
 
 from pathlib import Path
 
-from fmus.models import MODELS
+from fmus.models import MODELS, NominalParams
 
 from orchestrator.cosim.errors import UsageError
 from orchestrator.cosim.master import Connection
-from orchestrator.cosim.ssp import ComponentDescription, Connector, ParameterSet, SystemDescription, write_ssp
+from orchestrator.cosim.ssp import (ComponentDescription, Connector, ParameterSet, SystemDescription,
+                                    SystemParameters, write_ssp)
 
-from .experiment import COMPONENTS, CONNECTIONS, STEP, STOP_TIME, parameter_sets
+from .experiment import COMPONENTS, CONNECTIONS, NOMINAL, STEP, STOP_TIME, nominal_targets, parameter_sets
 
 
 def ballscrew_description() -> SystemDescription:
@@ -42,7 +48,9 @@ def ballscrew_description() -> SystemDescription:
                                       {var: types[var] for var in values}))
         comps.append(ComponentDescription(name, f"resources/{identifier}.fmu", connectors, psets))
     conns = [(c.src, c.src_var, c.dst, c.dst_var) for c in map(Connection.parse, CONNECTIONS)]
-    return SystemDescription("ballscrew", comps, conns, 0.0, STOP_TIME, STEP)
+    nominal = SystemParameters(NOMINAL, NominalParams().flat(), nominal_targets(), f"resources/{NOMINAL}.ssv",
+                               f"resources/{NOMINAL}.ssm")
+    return SystemDescription("ballscrew", comps, conns, 0.0, STOP_TIME, STEP, system_parameters=[nominal])
 
 
 def build_system(fmu_dir: str | Path, out: str | Path = "systems/ballscrew.ssp") -> Path:
