@@ -70,7 +70,8 @@ def model_description(fmu):
 from orchestrator.cosim.ssp import SSPArchive
 with SSPArchive(ssp) as desc:
     sets = {c.name: {s.name: s.values for s in c.parameter_sets} for c in desc.components}
-    system = {"stop_time": desc.stop_time, "step": desc.step, "sets": sets}
+    system = {"stop_time": desc.stop_time, "step": desc.step, "sets": sets,
+              "own": {sp.name: sp.values for sp in desc.system_parameters}}
 
 from orchestrator.cli import build_parser
 parser = build_parser()
@@ -157,6 +158,7 @@ def test_a_friction_default(changed):
     assert f["BallScrewPlant"]["start"]["T_c"] == 0.0901 and f["BacksteppingController"]["start"]["T_c"] == 0.0901
     assert sets["plant"]["S1"]["T_c"] == 0.0901 and sets["controller"]["ABFORO"]["T_c"] == 0.0901
     assert sets["controller"]["oracle-S1"]["T_c"] == 0.0901  # the oracle is told the plant's truth
+    assert r["system"]["own"]["nominal"]["T_c"] == 0.0901
     assert sets["controller"]["oracle-S2"]["T_c"] == pytest.approx(0.0901 * 1.4, rel=1e-15)
 
 
@@ -165,6 +167,7 @@ def test_the_nominal_inertia(changed):
     f, sets = r["fmus"], r["system"]["sets"]
     assert f["BacksteppingController"]["start"]["J"] == 0.3 and f["DekfRnnEstimator"]["start"]["J"] == 0.3
     assert sets["controller"]["ABFORO"]["J"] == 0.3 and sets["estimator"]["default"]["J"] == 0.3
+    assert r["system"]["own"]["nominal"]["J"] == 0.3
     assert r["code"]["identify_J"] == 0.3  # the identification assumes the controller's nominal J
     # the plant's J is the truth, apart from the nominal model
     assert f["BallScrewPlant"]["start"]["J"] == 0.246 and sets["plant"]["S1"]["J"] == 0.246
