@@ -58,7 +58,7 @@ BUGS = [
         "            return\n", "",
         ("tests/test_controller.py",), "anti-windup disabled"),
     Bug("bristle-velocity", "fmus/models/plant.py",
-        "z_new, z_bar = f.z_step(z, v_mid, h)", "z_new, z_bar = f.z_step(z, v, h)",
+        "z_new, z_bar = f.z_step(z, v_mid, h)", "z_new, z_bar = f.z_step(z, q_dot, h)",
         ("tests/test_plant.py",), "LuGre bristle update on the start-of-sub-step velocity"),
     Bug("bristle-sign", "fmus/models/plant.py",
         "z_new, z_bar = f.z_step(z, v_mid, h)", "z_new, z_bar = f.z_step(z, -v_mid, h)",
