@@ -18,6 +18,7 @@ import io
 import itertools
 import re
 import shlex
+import subprocess
 from contextlib import redirect_stderr
 from pathlib import Path
 
@@ -164,8 +165,15 @@ def test_every_reference_and_scenario_is_described():
 
 # -- references to files --------------------------------------------------------------------------
 def _text_files() -> list[Path]:
+    """The repository's text files: those git tracks (so that leftovers in a working tree
+    do not count), or, without git, every one outside the skipped folders."""
+    try:
+        listed = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout
+        candidates = [ROOT / name for name in listed.decode().split("\0") if name]
+    except (OSError, subprocess.CalledProcessError):
+        candidates = list(ROOT.rglob("*"))
     out = []
-    for path in ROOT.rglob("*"):
+    for path in candidates:
         rel = path.relative_to(ROOT)
         if any(part in SKIP_DIRS or part.endswith(".egg-info") for part in rel.parts[:-1]) or not path.is_file():
             continue
