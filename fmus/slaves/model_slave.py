@@ -13,7 +13,7 @@ FMU's library is ours (fmus/native): a setter refused returns fmi2Error, an exce
 out of the slave is fmi2Error with its traceback logged, every warning and error reaches
 the host's logger whether logging is on or not. Where the build found no C compiler it
 is pythonfmu 0.7.0's (and always on Windows), whose behaviour shaped the rest (measured,
-tests/test_native.py):
+tests/test_native.py; docs/fmus.md, "Logging and errors"):
 
 * A Python exception in any callback becomes fmi2Fatal; after a second one the instance
   is corrupt. So nothing is raised after instantiation: the message is logged with
