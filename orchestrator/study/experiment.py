@@ -1,9 +1,9 @@
-"""The paper's experiment, defined once (DESIGN.md section 6).
+"""The paper's experiment, defined once (docs/benchmark.md).
 
 Everything the comparison is made of lives here and nowhere else: the system's
 components and connections, the references R1-R3, the scenarios S1-S4, the modes and
-the oracle rule, the step, the span, the metrics window and the claims that must
-hold. The SSP writer (:mod:`.systems`), the in-process runner (:mod:`.runner`),
+the oracle rule, the claims that must hold, and (from :mod:`fmus.models.paper`, where
+the FMUs read them too) the step, the span and the metrics window. The SSP writer (:mod:`.systems`), the in-process runner (:mod:`.runner`),
 ``cosim compare`` (:mod:`.compare`), and the sweeps and the HIL adapter use these
 tables; a run of the study is a set of start values ("component.variable" -> value)
 applied to one system, never a code path of the master.
@@ -15,15 +15,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from fmus.models import MODELS
 from fmus.models.controller import AB, ABFO, ABFORO, ORACLE
+from fmus.models.nominal import NominalParams
+from fmus.models.paper import STEP, STOP_TIME, WINDOW
 from fmus.models.plant import PlantParams
 from fmus.models.trajectory import SINE
 
 from orchestrator.cosim.errors import UsageError
-
-STEP = 1e-3
-STOP_TIME = 40.0
-WINDOW = (20.0, 40.0)
 
 #: component name in the shipped systems -> model identifier
 COMPONENTS = {"trajectory": "Trajectory", "plant": "BallScrewPlant", "controller": "BacksteppingController",
@@ -86,7 +85,7 @@ SCENARIO_TEXT = {
 MODES: dict[str, int] = {"AB": AB, "ABFO": ABFO, "ABFORO": ABFORO, "oracle": ORACLE}
 DEFAULT_MODE = "ABFORO"  # the system file's default parameter set
 
-#: the claims of DESIGN.md section 6 (the raised goal of 2026-12):
+#: the claims (docs/benchmark.md; the raised goal of 2026-12):
 #: (scenario, mode, versus, factor, references it is claimed on; None = every reference)
 CLAIMS = [(s, "ABFO", "AB", 0.5, None) for s in ("S1", "S2", "S3")] + [
     (s, "ABFORO", "ABFO", 1.01, None) for s in SCENARIOS] + [
@@ -98,6 +97,34 @@ _NOMINAL = ("T_c", "T_s", "q_dot_s", "sigma_0", "sigma_1", "sigma_2")
 #: the other rows switch the estimator off (their results do not change; they do not pay
 #: for the network)
 _ESTIMATOR_ON = {mode: int(number in (ABFORO, ORACLE)) for mode, number in MODES.items()}
+
+
+#: the system's own parameter set of the nominal model: --set nominal.J=0.3 sets controller.J and estimator.J
+NOMINAL = "nominal"
+
+
+def nominal_targets() -> dict[str, list[str]]:
+    """Each parameter of the nominal model -> the component parameters that are it (every
+    component whose record has a NominalParams group): {"J": ["controller.J", "estimator.J"], ...}."""
+    targets: dict[str, list[str]] = {}
+    for component, identifier in COMPONENTS.items():
+        for flat, inner in MODELS[identifier].Params.flat_names_in(NominalParams).items():
+            targets.setdefault(inner, []).append(f"{component}.{flat}")
+    return targets
+
+
+def _expand_nominal(values: Mapping[str, float]) -> dict[str, float]:
+    """"nominal.J" -> "controller.J", "estimator.J"; other names as they are."""
+    targets, out = nominal_targets(), {}
+    for full, value in values.items():
+        head, _, name = full.partition(".")
+        if head != NOMINAL:
+            out[full] = value
+        elif name in targets:
+            out.update({t: value for t in targets[name]})
+        else:
+            raise UsageError(f"--set {full}: the nominal model has no {name}; known: {', '.join(targets)}")
+    return out
 
 
 def oracle_nominal(plant: Mapping[str, float]) -> dict[str, float]:
@@ -113,19 +140,23 @@ def run_values(scenario: str, reference: str, mode: str,
 
     The reference, the scenario and the mode, then ``nominal`` (what the controller is
     told, e.g. an identified model: every row but the oracle's, which is told the
-    truth), then the user's ``overrides``. The oracle's nominal model follows the plant's
-    true friction, including any plant override the user gave; explicit controller
-    overrides still win.
+    truth), then the user's ``overrides``. ``nominal.NAME`` (in either) is the nominal
+    model's NAME, on every component that shares it (``nominal.J``: controller.J and
+    estimator.J), and counts as ``nominal``. The oracle's nominal model follows the
+    plant's true friction, including any plant override the user gave; explicit
+    controller overrides still win.
     """
     for what, key, table in (("scenario", scenario, SCENARIOS), ("reference", reference, REFERENCES),
                              ("mode", mode, MODES)):
         if key not in table:
             raise UsageError(f"unknown {what} {key!r}; use one of {', '.join(table)}")
+    overrides = dict(overrides or {})
+    told = {**(nominal or {}), **{k: overrides.pop(k) for k in list(overrides) if k.startswith(NOMINAL + ".")}}
     values = {**_prefixed("trajectory", REFERENCES[reference]), **_prefixed("plant", SCENARIOS[scenario]),
               "controller.mode": MODES[mode], "estimator.enabled": _ESTIMATOR_ON[mode]}
     if mode != "oracle":
-        values.update(nominal or {})
-    values.update(overrides or {})
+        values.update(_expand_nominal(told))
+    values.update(overrides)
     if mode == "oracle":
         plant = {k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("plant.")}
         values = {**_prefixed("controller", oracle_nominal(plant)), **values}
