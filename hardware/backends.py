@@ -15,10 +15,17 @@ Backends, by the URL of ``cosim hil --rig URL``:
   framing, hardware/PROTOCOL.md);
 - ``labjack://ANY`` and ``nidaqmx://Dev1``: vendor DAQs (:mod:`hardware.vendors`),
   optional extras that fail with a clear message when their driver is absent.
+
+:func:`open_backend` checks a URL completely before anything is opened or sent (its
+syntax, its options, the host name, the .dcpx file and its variables), so a command
+can call it first and end with one line on bad input.
 """
 from __future__ import annotations
 
+import ipaddress
 import logging
+import os
+import socket
 import time
 import urllib.parse
 from pathlib import Path
@@ -26,34 +33,43 @@ from pathlib import Path
 from orchestrator.cosim.errors import UsageError
 
 from .dcp import (DcpError, DcpException, DcpMaster, DcpSlaveFault, DcpTimeout, SerialTransport,
-                  SlaveDescription, rig_description)
-
+                  SlaveDescription)
+from .dcp.constants import DataType
 from .device import RigBackend, RigFault, RigTimeout, Sample
+from .rig import COMMAND, RIG_VARIABLES, SAMPLE, rig_description
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Sample", "RigBackend", "DcpBackend", "RigTimeout", "RigFault", "open_backend", "parse_rig_url"]
+__all__ = ["Sample", "RigBackend", "DcpBackend", "RigTimeout", "RigFault", "open_backend", "parse_rig_url",
+           "udp_address", "COMMAND", "SAMPLE"]
 
-COMMAND = ("dac_code", "enable", "command_for")
-SAMPLE = ("encoder_count", "status", "rig_time_ns", "sample", "applied_for")
+SCHEMES = ("udp", "serial", "dcpx", "labjack", "nidaqmx")
+KINDS = ("udp://HOST:PORT, serial:///dev/ttyX?baud=N, a .dcpx file, labjack://ID or nidaqmx://DEVICE")
+#: the rig variables the adapter's wrap-around arithmetic needs as uint32
+_UINT32 = {"sample", "applied_for", "command_for"}
 
 
 class DcpBackend(RigBackend):
-    """A DCP 1.0 slave in SRT mode (the device owns the sample clock), over UDP or serial."""
+    """A DCP 1.0 slave in SRT mode (the device owns the sample clock), over UDP or serial.
+
+    ``serial``: (path, baud) of a serial link, opened in :meth:`open`; else the slave's
+    UDP ``slave_address``. ``transport`` (tests): an already open transport.
+    """
 
     owns_clock = True
 
-    def __init__(self, url: str, description: SlaveDescription, slave_address=None, transport=None):
+    def __init__(self, url: str, description: SlaveDescription, slave_address=None, transport=None, serial=None):
         self.url = url
         self.description = description
         self.slave_address = slave_address
         self.transport = transport
+        self.serial = serial
         self.master: DcpMaster | None = None
-        self.period = description.time_resolutions[0].numerator / description.time_resolutions[0].denominator \
-            if description.time_resolutions else 1e-3
+        tr = description.time_resolutions
+        self.period = tr[0].numerator / tr[0].denominator if tr else 1e-3
         self._last_sample: int | None = None
 
-    def open(self, period: float, timeout: float) -> Sample:
+    def open(self, period: float, timeout: float) -> None:
         tr = self.description.time_resolutions
         num, den = _ratio(period)
         if tr and not self.description.supports_time_resolution(num, den):
@@ -61,6 +77,12 @@ class DcpBackend(RigBackend):
             raise UsageError(f"the rig at {self.url} samples at {have}, not at the system's step {period:g} s; "
                              f"run with --step {tr[0].numerator / tr[0].denominator:g}")
         self.period = period
+        if self.serial is not None and self.transport is None:
+            path, baud = self.serial
+            try:
+                self.transport = SerialTransport(path, baudrate=baud)
+            except OSError as exc:
+                raise UsageError(f"--rig {self.url}: cannot open {path}: {exc.strerror or exc}") from None
         local = ("127.0.0.1", 0) if self.slave_address and self.slave_address[0].startswith("127.") else ("0.0.0.0", 0)
         try:
             self.master = m = DcpMaster(self.slave_address, local, self.description, timeout=max(timeout, 0.5),
@@ -78,6 +100,9 @@ class DcpBackend(RigBackend):
         except DcpException as exc:
             self.close()
             raise UsageError(f"the rig at {self.url} refused the configuration: {exc}") from None
+        except OSError as exc:
+            self.close()
+            raise UsageError(f"cannot reach the rig at {self.url}: {exc.strerror or exc}") from None
 
     def start(self, timeout: float) -> Sample:
         try:
@@ -115,8 +140,8 @@ class DcpBackend(RigBackend):
             raise RigTimeout(f"cannot send to the rig at {self.url}: {exc}") from None
 
     def safe(self) -> None:
-        if self.master is None:
-            return
+        if self.master is None or not self.master.inputs:
+            return  # nothing configured: the rig never had a command from us (it is in its safe state)
         for _ in range(3):  # a datagram can be lost: say it more than once
             try:
                 self.master.send_inputs((0, 0, (self._last_sample or 0) & 0xFFFFFFFF))
@@ -132,6 +157,10 @@ class DcpBackend(RigBackend):
                 master.close()
             except Exception:  # noqa: BLE001
                 pass
+        elif self.serial is not None and self.transport is not None:
+            self.transport.close()  # opened here, and no master took it over
+        if self.serial is not None:
+            self.transport = None
 
 
 def _ratio(period: float) -> tuple[int, int]:
@@ -147,43 +176,106 @@ def parse_rig_url(url: str) -> tuple[str, str, dict[str, str]]:
     -> ("dcpx", path, {}); a clear UsageError for anything else."""
     if url.endswith(".dcpx") and "://" not in url:
         return "dcpx", url, {}
-    parts = urllib.parse.urlsplit(url)
+    try:
+        parts = urllib.parse.urlsplit(url)
+        query = urllib.parse.parse_qsl(parts.query, strict_parsing=bool(parts.query))
+    except ValueError as exc:
+        raise UsageError(f"--rig {url!r} is not a URL ({exc}); use {KINDS}") from None
     scheme = parts.scheme.lower()
-    if scheme not in ("udp", "serial", "dcpx", "labjack", "nidaqmx"):
-        raise UsageError(f"--rig {url!r}: unknown kind of rig; use udp://HOST:PORT, serial:///dev/ttyX?baud=N, "
-                         "a .dcpx file, labjack://ID or nidaqmx://DEVICE")
+    if scheme not in SCHEMES:
+        raise UsageError(f"--rig {url!r}: unknown kind of rig; use {KINDS}")
     where = parts.path if scheme == "dcpx" else parts.netloc + parts.path
-    return scheme, where, dict(urllib.parse.parse_qsl(parts.query))
+    return scheme, where, dict(query)
 
 
-def udp_address(where: str, url: str) -> tuple[str, int]:
+def udp_address(where: str, url: str, *, resolve: bool = False) -> tuple[str, int]:
+    """``HOST:PORT`` -> (host, port); with ``resolve`` the host as an IPv4 address (a
+    name looked up once here, so a bad one is bad input, not a failure mid-run)."""
     host, _, port = where.rpartition(":")
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise UsageError(f"{url!r}: expected udp://HOST:PORT with a port in 1..65535")
-    return host, int(port)
+    if not resolve:
+        return host, int(port)
+    try:
+        return str(ipaddress.IPv4Address(host)), int(port)
+    except ValueError:
+        pass
+    if host.replace(".", "").isdigit():
+        raise UsageError(f"--rig {url}: {host} is not an IPv4 address (four numbers 0..255)")
+    try:
+        return socket.getaddrinfo(host, int(port), socket.AF_INET, socket.SOCK_DGRAM)[0][4][0], int(port)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise UsageError(f"--rig {url}: the host {host!r} does not resolve to an IPv4 address "
+                         f"({getattr(exc, 'strerror', None) or exc}); check the name or give the address") from None
+
+
+def _baud(query: dict[str, str], url: str) -> int:
+    raw = query.pop("baud", "115200")
+    if not raw.isdigit() or int(raw) <= 0:
+        raise UsageError(f"--rig {url}: baud={raw!r} is not a baud rate (a whole number, e.g. 115200)")
+    if query:
+        raise UsageError(f"--rig {url}: unknown option{'s' if len(query) > 1 else ''} {', '.join(sorted(query))}; "
+                         "serial:// takes baud= only")
+    return int(raw)
+
+
+def check_rig_description(description: SlaveDescription, where: str) -> None:
+    """UsageError (one line) unless the slave has the rig's variables (names, directions,
+    integer types; sample, applied_for and command_for uint32: they wrap as the rig's do)."""
+    problems, missing = [], []
+    by_name = {v.name: v for v in description.variables}
+    for want in RIG_VARIABLES:
+        have = by_name.get(want.name)
+        if have is None:
+            missing.append(want.name)
+        elif have.causality is not want.causality:
+            problems.append(f"{want.name} is an {have.causality.value.lower()}, not an {want.causality.value.lower()}")
+        elif (want.name in _UINT32 and have.data_type != DataType.uint32) or have.data_type.name.startswith("float"):
+            problems.append(f"{want.name} is {have.data_type.name}, not {want.data_type.name}")
+    if missing:
+        problems.insert(0, f"it has no variable {', '.join(missing)} (it has {', '.join(by_name) or 'none'})")
+    if problems:
+        raise UsageError(f"--rig {where}: the DCP slave {description.name!r} is not a ball-screw rig: "
+                         f"{'; '.join(problems)}; a rig has the variables of 'cosim rig --describe' "
+                         "(hardware/PROTOCOL.md, section 2)")
+
+
+def _dcpx_backend(url: str, where: str) -> DcpBackend:
+    path = Path(where)
+    if not path.is_file():
+        raise UsageError(f"--rig {url}: the slave description {path} does not exist")
+    try:
+        description = SlaveDescription.read(path)
+    except (DcpException, OSError) as exc:
+        raise UsageError(f"--rig {url}: {exc}") from None
+    check_rig_description(description, url)
+    address = udp_address(f"{description.host}:{description.port}", url, resolve=True)
+    return DcpBackend(url, description, slave_address=address)
 
 
 def open_backend(url: str) -> RigBackend:
-    """The backend for a ``--rig`` URL (not yet opened)."""
+    """The backend for a ``--rig`` URL, checked and not yet opened: nothing is opened or
+    sent, so a command calls it before any work starts (bad input: one UsageError line)."""
     scheme, where, query = parse_rig_url(url)
+    if scheme in ("udp", "dcpx") and query:
+        raise UsageError(f"--rig {url}: {scheme}:// takes no options")
     if scheme == "udp":
-        address = udp_address(where, url)
+        address = udp_address(where, url, resolve=True)
         return DcpBackend(url, rig_description(*address), slave_address=address)
     if scheme == "dcpx":
-        path = Path(where)
-        if not path.is_file():
-            raise UsageError(f"--rig {url}: the slave description {path} does not exist")
-        try:
-            description = SlaveDescription.read(path)
-        except DcpException as exc:
-            raise UsageError(f"--rig {url}: {exc}") from None
-        return DcpBackend(url, description, slave_address=(description.host, description.port))
+        return _dcpx_backend(url, where)
     if scheme == "serial":
-        baud = int(query.get("baud", "115200"))
-        try:
-            transport = SerialTransport(where, baudrate=baud)
-        except OSError as exc:
-            raise UsageError(f"--rig {url}: cannot open {where}: {exc.strerror or exc}") from None
-        return DcpBackend(url, rig_description("0.0.0.0", 1), transport=transport)  # no address on a serial link
+        baud = _baud(query, url)
+        if not where:
+            raise UsageError(f"--rig {url}: give the serial device, e.g. serial:///dev/ttyACM0?baud=115200")
+        if not os.path.exists(where):
+            raise UsageError(f"--rig {url}: cannot open {where}: no such device (is the rig plugged in?)")
+        # no address on a serial link: the description's is a placeholder
+        return DcpBackend(url, rig_description("0.0.0.0", 1), serial=(where, baud))
     from .vendors import open_vendor_backend
     return open_vendor_backend(scheme, where, query, url)
+
+
+def check_rig_url(url: str) -> None:
+    """Bad input in ``--rig URL`` as one UsageError line, before any work starts."""
+    open_backend(url)

@@ -13,21 +13,18 @@ DEFAULT_LISTEN = "udp://127.0.0.1:8090"
 def _cmd_hil(args: argparse.Namespace) -> int:
     from orchestrator.cosim.system import exit_status, overrides_from
 
-    from .adapter import format_timing
-    from .hil import run_hil, write_timing
+    from .hil import run_hil
 
     record = args.record.split(",") if args.record else None
+    # the timing report is printed (and written beside --output) by run_hil, on every way out
     result, info = run_hil(args.system, args.rig, component=args.component, stop_time=args.stop_time, step=args.step,
                            parameter_sets=args.parameter_set or [], overrides=overrides_from(args.set),
                            output=args.output, record=record, overrun=args.overrun, priority=args.priority or None,
                            warn=lambda line: print(line, file=sys.stderr))
     print(f"{info['status']}: {info['steps']} steps of {info['step']:g} s on the rig at {args.rig} "
           f"in {info['wall_time_s']:.2f} s wall")
-    if info.get("hardware"):
-        print(format_timing(info["hardware"]))
-    timing = write_timing(args.output, info)
     if args.output:
-        print(f"wrote {args.output}, {Path(args.output).with_suffix('.meta.json')} and {timing}")
+        print(f"wrote {args.output} and {Path(args.output).with_suffix('.meta.json')}")
     if info["status"] == "interrupted":
         print(f"cosim: interrupted at t = {info['stop_reached']:.6g} s; the rig is in its safe state; "
               "results written so far are kept", file=sys.stderr)
@@ -38,8 +35,8 @@ def _cmd_rig(args: argparse.Namespace) -> int:
     from orchestrator.cosim.system import overrides_from
 
     from .backends import parse_rig_url, udp_address
-    from .dcp import rig_description
     from .hil import rig_plant_params, serve_rig
+    from .rig import rig_description
     from .virtual_rig import parse_fault
 
     if args.describe:
@@ -50,7 +47,7 @@ def _cmd_rig(args: argparse.Namespace) -> int:
     faults = [parse_fault(f) for f in args.fault or []]
     plant = rig_plant_params(args.system, args.parameter_set or [], overrides_from(args.set))
     return serve_rig(args.listen, plant, faults=faults, log_path=args.log, watchdog=args.watchdog, limit=args.limit,
-                     seed=args.seed, once=args.once, priority=args.priority or None)
+                     seed=args.seed, once=args.once, priority=args.priority or None, capture=args.capture)
 
 
 def _cmd_shadow(args: argparse.Namespace) -> int:
@@ -102,11 +99,13 @@ def add_commands(sub, positive_float, default_system: str) -> None:
                         f"{DEFAULT_LISTEN}")
     p.add_argument("--describe", action="store_true", help="print the rig's DCP slave description (.dcpx) and exit")
     p.add_argument("--fault", action="append", metavar="KIND[=VALUE][@TIME]",
-                   help="drop=P, delay=D, stuck, wrap, silent, die; from TIME s of rig time (repeatable)")
+                   help="drop=P, delay=D, lag=D, stuck, wrap, silent, die; from TIME s of rig time (repeatable)")
     p.add_argument("--system", help=f"take the plant's parameter sets from this system (e.g. {default_system})")
     p.add_argument("--parameter-set", action="append", metavar="NAME", help="a plant parameter set, e.g. S2")
     p.add_argument("--set", action="append", metavar="plant.VAR=VALUE", help="a plant parameter (repeatable)")
     p.add_argument("--log", metavar="RIG.csv", help="the rig's own log: every sample and the command in force")
+    p.add_argument("--capture", metavar="WIRE.txt", help="every PDU received and sent, one line each (time, "
+                   "direction, bytes)")
     p.add_argument("--watchdog", type=positive_float, default=0.05, help="0 V after this long without a command, s")
     p.add_argument("--limit", type=positive_float, default=20.0, help="hardware limit switches at +-LIMIT rad")
     p.add_argument("--seed", type=int, default=0, help="seed of the drop fault")

@@ -5,16 +5,28 @@ register, the device's status bits and clock, its sample number, and which comma
 in force at that sample) and writes one command (a DAC code and the amplifier enable).
 Scaling, the velocity observer, limits, timing and the safe state are done once, for
 every backend, by :class:`hardware.adapter.BallScrewRig`. The backends are in
-:mod:`hardware.backends` (DCP over UDP or serial) and :mod:`hardware.vendors`.
+:mod:`hardware.backends` (DCP over UDP or serial) and :mod:`hardware.vendors` (a
+package, one module per vendor); the rig's own DCP variables and .dcpx are in
+:mod:`hardware.rig`.
 """
 from __future__ import annotations
 
+import enum
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 from orchestrator.cosim.errors import CosimError
 
-__all__ = ["Sample", "RigBackend", "RigTimeout", "RigFault"]
+__all__ = ["Sample", "RigStatus", "RigBackend", "RigTimeout", "RigFault"]
+
+
+class RigStatus(enum.IntFlag):
+    """Bits of the rig's ``status`` (a sample's, and the DCP rig's uint16 output)."""
+
+    WATCHDOG_TRIPPED = 1 << 0   # the device's watchdog forced 0 V (no command in time)
+    LIMIT = 1 << 1              # a position limit switch is active
+    AMPLIFIER_ENABLED = 1 << 2  # the amplifier enable line is on
+    FAULT = 1 << 3              # the amplifier or the rig reports a fault
 
 
 @dataclass(frozen=True)
@@ -23,7 +35,7 @@ class Sample:
 
     sample: int        # the device's sample counter (wraps at 2**32)
     register: int      # the encoder's counter register (unsigned, wraps)
-    status: int        # hardware.dcp.RigStatus bits
+    status: int        # RigStatus bits
     rig_time_ns: int   # the device's clock at the sampling instant
     applied_for: int   # the sample number the command in force at this sample answered
     arrival_ns: int    # time.monotonic_ns() when the host had it

@@ -28,24 +28,29 @@ log = logging.getLogger(__name__)
 
 
 @contextlib.contextmanager
-def hil_session(component_name: str, priority: int | None, warn=print):
-    """Around initialization and stepping: real-time set-up, then the timing report."""
+def hil_session(component_name: str, priority: int | None, warn=print, output=None, report=print):
+    """Around initialization and stepping: real-time set-up, then the timing report,
+    printed (``report``) and written to ``<output>.timing.json`` on every way out once
+    the rig's clock has run (a failed run's report is the one that explains it)."""
     def session(system, step):
+        from orchestrator.study.experiment import told_the_truth
+
         rig = next(c for c in system.components if c.name == component_name)
         for conn in system.dropped:
             warn(f"cosim: note: {conn} is not connected: the rig has no "
                  f"{conn.src_var if conn.src == component_name else conn.dst_var}")
         mode = system.start_values.get("controller", {}).get("mode")
-        if mode == 3 and any(c.dst == "controller" and c.dst_var in ("z_ff", "T_d_ff") for c in system.dropped):
-            raise UsageError("the oracle row (controller.mode = 3) needs the simulated plant's true friction; "
-                             "use mode 0, 1 or 2 on a rig")
-        return _session(rig, priority, warn)
+        if mode is not None and told_the_truth(mode):
+            raise UsageError("the oracle row (controller.mode = %g) needs the simulated plant's true friction and "
+                             "disturbance, which a rig does not report; use another controller mode on a rig" % mode)
+        return _session(rig, priority, warn, output, report)
 
     yield session
 
 
 @contextlib.contextmanager
-def _session(rig, priority, warn):
+def _session(rig, priority, warn, output, report):
+    from .adapter import format_timing
     from .realtime import RealTime
 
     extra: dict = {}
@@ -55,14 +60,25 @@ def _session(rig, priority, warn):
         try:
             yield extra
         finally:
+            rig.backend.safe()  # at once, however the loop ended (close sends it again, then stops the rig)
             extra.update(rig.timing_report())
             extra["realtime"] = {"granted": rt.granted, "refused": rt.warnings}
+            if extra.get("samples"):  # the rig's clock ran: the report says how the run went
+                report(format_timing(extra))
+                path = write_timing(output, extra)
+                if path is not None:
+                    report(f"wrote {path}")
 
 
 def run_hil(system: str | Path, rig_url: str, *, component: str = "plant", stop_time=None, step=None,
             parameter_sets=(), overrides=None, output=None, record=None, overrun: str = "warn",
-            priority: int | None = 50, warn=print):
-    """Run a system with the rig in place of ``component``; returns (result, info)."""
+            priority: int | None = 50, warn=print, report=print):
+    """Run a system with the rig in place of ``component``; returns (result, info).
+
+    The rig URL is checked first (:func:`hardware.backends.open_backend`): bad input is
+    one UsageError before anything is loaded. The timing report goes to ``report`` and
+    to ``<output>.timing.json`` on every way out of a run that started.
+    """
     from orchestrator.cosim.system import run_system
 
     from .adapter import OVERRUN_POLICIES, RigComponent
@@ -73,18 +89,22 @@ def run_hil(system: str | Path, rig_url: str, *, component: str = "plant", stop_
     backend = open_backend(rig_url)
     overrides = {f"{component}.overrun": OVERRUN_POLICIES[overrun], **(overrides or {})}
     period = step if step is not None else backend.period
-    with hil_session(component, priority, warn) as session:
+    with hil_session(component, priority, warn, output, report) as session:
         return run_system(system, stop_time=stop_time, step=period, parameter_sets=parameter_sets,
                           overrides=overrides, record=record, output=output, backend="fmu", keep=output is None,
                           replace={component: lambda name: RigComponent(name, backend, period)}, session=session)
 
 
-def write_timing(output: str | Path, info: dict) -> Path | None:
-    hw = info.get("hardware")
-    if not output or not hw:
+def write_timing(output: str | Path | None, hardware: dict) -> Path | None:
+    """``<output>.timing.json``: the timing report (nothing without an output or a report)."""
+    if not output or not hardware:
         return None
     path = Path(output).with_suffix(".timing.json")
-    path.write_text(json.dumps(hw, indent=2))
+    try:
+        path.write_text(json.dumps(hardware, indent=2))
+    except OSError as exc:
+        log.error("cannot write %s: %s", path, exc.strerror or exc)
+        return None
     return path
 
 
@@ -113,12 +133,12 @@ def rig_plant_params(system: str | None, parameter_sets, overrides):
 
 
 def serve_rig(listen: str, plant, *, faults=(), log_path=None, watchdog: float = 0.05, limit: float = 20.0,
-              seed: int = 0, once: bool = False, priority: int | None = 50, announce=print) -> int:
+              seed: int = 0, once: bool = False, priority: int | None = 50, announce=print, capture=None) -> int:
     """Run the virtual rig until SIGINT/SIGTERM (or, with ``once``, until the master
     deregisters); returns the exit status (0, 130, 143)."""
     from .backends import parse_rig_url, udp_address
-    from .dcp import rig_description
     from .realtime import RealTime
+    from .rig import rig_description
     from .virtual_rig import VirtualRig
 
     scheme, where, query = parse_rig_url(listen)
@@ -135,7 +155,7 @@ def serve_rig(listen: str, plant, *, faults=(), log_path=None, watchdog: float =
     period = description.time_resolutions[0].numerator / description.time_resolutions[0].denominator
     try:
         rig = VirtualRig(description, plant, transport=transport, faults=tuple(faults), log_path=log_path,
-                         watchdog_steps=max(1, round(watchdog / period)), limit=limit, seed=seed)
+                         watchdog_steps=max(1, round(watchdog / period)), limit=limit, seed=seed, capture=capture)
     except OSError as exc:
         raise UsageError(f"--listen {listen}: {exc.strerror or exc}") from None
     stopped = {"signal": None}

@@ -15,7 +15,7 @@ from fmus.models import BallScrewPlant, PlantParams
 from fmus.models.sensors import Encoder, EncoderParams
 from hardware.adapter import ABORT, HOLD, RigComponent
 from hardware.backends import RigBackend, RigFault, RigTimeout, Sample
-from hardware.dcp import RigStatus
+from hardware.device import RigStatus
 from orchestrator.cosim.errors import UsageError
 
 H = 1e-3
@@ -28,7 +28,7 @@ class FakeRig(RigBackend):
     owns_clock = True
 
     def __init__(self, late_from=None, lost_at=(), status_at=None, backlog_at=None, register_offset=0,
-                 frozen_from=None):
+                 frozen_from=None, arrival_delay=lambda k: 0, backlog=6):
         self.period = H
         self.plant = BallScrewPlant(PlantParams.from_flat(dac_bits=0, counts_per_rev=0), step=H)
         self.encoder = Encoder(EncoderParams())
@@ -44,13 +44,15 @@ class FakeRig(RigBackend):
         self.silent = False
         self.lost = 0
         self.frozen_from, self.frozen = frozen_from, None  # the encoder's register stops changing there
+        self.arrival_delay, self.backlog = arrival_delay, backlog  # ns after the sampling instant; queued at once
 
     def _sample(self) -> Sample:
         reg = (self.encoder.count(self.plant.q) + self.register_offset) % 2**32
         if self.frozen_from is not None and self.k >= self.frozen_from:
             self.frozen = reg if self.frozen is None else self.frozen
             reg = self.frozen
-        return Sample(self.k, reg, self.status_at.get(self.k, 0), self.k * 1_000_000, self.applied, self.k * 1_000_000)
+        return Sample(self.k, reg, self.status_at.get(self.k, 0), self.k * 1_000_000, self.applied,
+                      self.k * 1_000_000 + round(self.arrival_delay(self.k)))
 
     def open(self, period, timeout):
         self.calls.append("open")
@@ -72,7 +74,7 @@ class FakeRig(RigBackend):
         self.code = dac_code if enable else 0
         late = self.late_from is not None and self.k >= self.late_from
         self.applied = self.applied if late else for_sample
-        n = 6 if self.backlog_at == self.k else 1
+        n = self.backlog if self.backlog_at == self.k else 1
         while n > 0:  # the rig's clock goes on: a lost sample is followed by the next one
             self.plant.update(self.k * H, [self.code * self.lsb], H)
             self.k += 1
@@ -90,19 +92,24 @@ class FakeRig(RigBackend):
 
 
 def make(fake: FakeRig, **params) -> RigComponent:
+    """The component initialized and its clock started (the master's first steps)."""
     rig = RigComponent("plant", fake, H)
     rig.set_start_values(params)
     rig.initialize(0.0, None)
+    rig.t = rig.start_clock(0.0)
     return rig
 
 
 def drive(rig: RigComponent, n: int, u=lambda k: 0.3 * np.sin(0.01 * k)) -> np.ndarray:
+    """n cycles in the master's order on a device's clock: outputs, input, write, step, read."""
     out, inp = rig.refs(rig.outputs()), rig.refs(["u"])
     rows = []
     for k in range(n):
         rows.append(rig.get(out))
         rig.set(inp, [u(k)])
-        rig.do_step(k * H, H)
+        rig.write()
+        rig.do_step(rig.t, H)
+        rig.t = rig.read()
     return np.array(rows)
 
 
@@ -159,6 +166,8 @@ def test_lost_samples_counted_and_a_burst_stops_the_run():
     rig = make(FakeRig(lost_at={30, 31, 60}))
     rows = drive(rig, 100)
     assert rows[-1, rig.outputs().index("lost")] == 3 and rig.timing_report()["lost"] == 3
+    # the time follows the rig's sample number: 100 samples received span 103 periods
+    assert rig.t == pytest.approx(103 * H, abs=1e-12) and rows[-1, rig.outputs().index("sample")] == 102
     with pytest.raises(RigFault, match="lost 4 samples in a row"):
         drive(make(FakeRig(lost_at=set(range(40, 44))), max_lost=3), 100)
 
@@ -194,6 +203,44 @@ def test_a_frozen_encoder_under_a_large_command_stops_the_run():
         drive(make(FakeRig(frozen_from=200), stall_time=0.3), 1000, u=lambda k: 0.8)
 
 
+def test_samples_that_keep_getting_older_stop_the_run():
+    # from sample 100 every sample leaves the rig 3 ms later than the one before (the
+    # virtual rig's lag fault): older than 5 ms from sample 101 (6 ms), for more than 5 ms
+    # by the host's clock at sample 103 (arrivals 4 ms apart: 8 ms)
+    lag = FakeRig(arrival_delay=lambda k: max(0, k - 99) * 3e6)
+    with pytest.raises(RigFault, match=r"stale samples: the rig's newest sample has been older than 5 ms for 8 ms "
+                                       r"\(sample 103 arrived 12 ms after"):
+        drive(make(lag), 300)
+    drive(make(FakeRig(arrival_delay=lambda k: max(0, k - 99) * 3e6), max_sample_age=0.0), 300)  # 0: off
+    # a constant delay above the bound is stale too; below it, it is not (the deadline check's business)
+    with pytest.raises(RigFault, match="stale samples"):
+        drive(make(FakeRig(arrival_delay=lambda k: 8e6 if k >= 50 else 0)), 300)
+    drive(make(FakeRig(arrival_delay=lambda k: 4e6 if k >= 50 else 0)), 300)
+
+
+def test_ordinary_lateness_is_not_stale():
+    # a stall of the rig: one sample 20 ms late, the next ones catching up 0.9 ms each
+    # (they go out back to back), or 0.3 ms each (a rig whose tick costs 0.7 ms: 50 samples
+    # older than 5 ms, 35 ms); isolated spikes of 1.9 ms (the loaded machine's max);
+    # a rig clock 500 ppm slower than the host's (6 ms over 12 s); a host 20 samples
+    # behind (each read 20 ms after its sampling instant, 20 newer ones queued)
+    def stall(k):
+        return max(0.0, 20e6 - (k - 200) * 0.9e6) if k >= 200 else 0.0
+
+    drive(make(FakeRig(arrival_delay=stall)), 400)
+    drive(make(FakeRig(arrival_delay=lambda k: max(0.0, 20e6 - (k - 200) * 0.3e6) if k >= 200 else 0.0)), 400)
+    drive(make(FakeRig(arrival_delay=lambda k: 1.9e6 if k % 97 == 0 else 0)), 2000)
+    rig = make(FakeRig(arrival_delay=lambda k: k * 1e6 * 5e-4))
+    drive(rig, 12000, u=lambda k: 0.0)
+    assert rig.timing_report()["lateness_ms"]["max"] < 0.01
+    behind = make(FakeRig(backlog_at=0, backlog=21, arrival_delay=lambda k: 20e6 if k else 0.0))
+    drive(behind, 500)
+    assert behind.timing_report()["max_newest_age_ms"] < 0.5
+    # a clock drifting faster than any crystal (2000 ppm) does read as samples getting older
+    with pytest.raises(RigFault, match="stale samples"):
+        drive(make(FakeRig(arrival_delay=lambda k: k * 1e6 * 2e-3)), 8000, u=lambda k: 0.0)
+
+
 def test_a_silent_rig_times_out_and_the_close_is_safe():
     fake = FakeRig()
     rig = make(fake)
@@ -211,6 +258,28 @@ def test_a_step_other_than_the_rigs_period_is_refused():
     rig.get(rig.refs(["q"]))
     with pytest.raises(UsageError, match="--step 0.001"):
         rig.do_step(0.0, 2e-3)
+
+
+def test_outputs_read_do_no_io_and_change_nothing():
+    # the model contract: _output changes no state; the sample comes with read() only
+    fake = FakeRig()
+    rig = make(fake)
+    out = rig.refs(rig.outputs())
+    first = rig.get(out)
+    calls, writes = list(fake.calls), list(fake.writes)
+    for _ in range(3):
+        rig.instance.invalidate()
+        assert rig.get(out) == first
+    assert fake.calls == calls and fake.writes == writes and len(fake.queue) == 0
+
+
+def test_the_interface_is_the_plant_models():
+    # input u and the measured outputs come from BallScrewPlant's declarations, unchanged
+    from hardware.adapter import MEASURED, BallScrewRig
+
+    plant = {v.name: v for v in BallScrewPlant.outputs}
+    assert BallScrewRig.inputs == BallScrewPlant.inputs
+    assert BallScrewRig.outputs[:len(MEASURED)] == tuple(plant[n] for n in MEASURED)
 
 
 def test_a_rig_needs_a_real_dac_and_encoder():

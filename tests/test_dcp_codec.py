@@ -19,8 +19,8 @@ import pytest
 from hardware.dcp import pdu as P
 from hardware.dcp.constants import (CAST_ALLOWED, DataType, ErrorCode, LogLevel, LogMode,
                                     OpMode, PduType, Scope, State, TransportProtocol)
-from hardware.dcp.description import (RIG_UUID, Causality, SlaveDescription, TimeResolution,
-                                      Variable, rig_description)
+from hardware.dcp.description import Causality, SlaveDescription, TimeResolution, Variable
+from hardware.rig import RIG_UUID, rig_description
 from hardware.dcp.errors import DcpDecodeError, DcpDescriptionError
 from hardware.dcp.serial_link import (CobsError, FrameDecoder, cobs_decode, cobs_encode,
                                       crc16, crc16_ccitt_false, encode_frame)

@@ -10,7 +10,7 @@ import uuid
 import pytest
 
 from hardware.dcp.constants import ErrorCode, State
-from hardware.dcp.description import RigStatus, rig_description
+from hardware.rig import RigStatus, rig_description
 from hardware.dcp.errors import DcpError, DcpSlaveFault, DcpTimeout
 from hardware.dcp.master import DcpMaster
 from hardware.dcp.pdu import CfgTimeRes, StcRegister

@@ -18,7 +18,7 @@ import time
 import pytest
 
 from hardware.dcp.constants import ErrorCode, State
-from hardware.dcp.description import RIG_UUID, rig_description
+from hardware.rig import RIG_UUID, rig_description
 from hardware.dcp.slave import DcpSlave
 from hardware.dcp.transport import UdpTransport
 
@@ -181,6 +181,18 @@ class Client:
     def request(self, data: bytes, *expected: str) -> None:
         self.send(data)
         self.expect(*expected)
+
+    def drain(self) -> None:
+        """Forget what has arrived so far (e.g. DAT sent before the moment a test looks at)."""
+        self.sock.setblocking(False)
+        try:
+            while True:
+                self.sock.recv(2048)
+        except BlockingIOError:
+            pass
+        finally:
+            self.sock.setblocking(True)
+        self.dat.clear()
 
     def close(self) -> None:
         self.sock.close()
@@ -371,13 +383,15 @@ def test_invalid_length_unsupported_and_unknown_pdus(make_rig):
     client.request(time_res(2, 1, 1000) + b"\x00", nack(2, 3, ErrorCode.INVALID_LENGTH))
     client.request(stc(0x03, 3, State.CONFIGURATION) + b"\x00",
                    nack(3, 4, ErrorCode.INVALID_LENGTH))
-    # STC_do_step is NRT only; no logging declared; tunable parameters not implemented
+    # STC_do_step is NRT only and no logging is declared: NOT_SUPPORTED_PDU (DCPLib
+    # checkForError, before the length and the state); a tunable parameter that is not a
+    # parameter of the .dcpx (vr 1 is dac_code, an input): INVALID_VALUE_REFERENCE
     client.request(struct.pack("<BHBBI", 0x07, 4, 1, State.CONFIGURATION, 1),
                    nack(4, 5, ErrorCode.NOT_SUPPORTED_PDU))
     client.request(struct.pack("<BHBBBB", 0x2A, 5, 1, 1, 2, 1),
                    nack(5, 6, ErrorCode.NOT_SUPPORTED_PDU))
     client.request(struct.pack("<BHBHHQB", 0x28, 6, 1, 1, 0, 1, 6),
-                   nack(6, 7, ErrorCode.NOT_SUPPORTED_PDU))
+                   nack(6, 7, ErrorCode.INVALID_VALUE_REFERENCE))
     # unknown type ids, responses and notifications sent to a slave, runts: dropped
     for junk in (b"\x30\x07\x00\x01", b"\xb0\x07\x00\x01", b"\xe0\x01\x01", b"\x20\x07",
                  b""):
@@ -571,7 +585,7 @@ def test_safe_state_on_a_socket_error():
         # the link comes back: the slave still serves, the master can deregister it
         transport.broken = False
         time.sleep(0.01)
-        client.dat.clear()
+        client.drain()  # outputs sent before the link broke
         client.request(stc(0x02, seq, State.ERROR_RESOLVED), ack(seq), ntf(State.ALIVE))
         assert client.dat == [] and slave.calls[-2:] == ["safe_state", "safe_state"]
     finally:

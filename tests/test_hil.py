@@ -188,7 +188,7 @@ def test_hil_over_a_serial_link(system, rig_factory, tmp_path):
 
 # -- conformance: raw PDUs to the real rig process ----------------------------------------------
 def test_the_rig_answers_the_standard_sequence_byte_by_byte(rig_factory):
-    from hardware.dcp.description import RIG_UUID
+    from hardware.rig import RIG_UUID
 
     rig = rig_factory()
     host, port = rig.url[len("udp://"):].rsplit(":", 1)

@@ -18,7 +18,7 @@ import pytest
 from hardware.backends import COMMAND, SAMPLE
 from hardware.dcp import pdu as P
 from hardware.dcp.constants import DATA_TYPE_SIZE, REQUEST_TYPE_IDS, PduType, State
-from hardware.dcp.description import rig_description
+from hardware.rig import rig_description
 from hardware.dcp.master import DcpMaster
 from hardware.dcp.serial_link import encode_frame
 

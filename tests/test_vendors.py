@@ -1,11 +1,11 @@
-"""The vendor DAQ backends (hardware/vendors.py) at their call boundary.
+"""The vendor DAQ backends (the hardware/vendors package) at their call boundary.
 
 Neither vendor's driver can exist here, so fake ``labjack.ljm`` and ``nidaqmx`` modules go
 into ``sys.modules``: they record every call with its arguments, raise the vendor's own
 exception types where asked, and simulate a plant (the encoder count integrates the
 commanded voltage while the amplifier is enabled). The tests check the exact
 configuration calls and their order against what the vendors document (cited in
-hardware/vendors.py), one read call per sample, the command and safe-state writes, the
+hardware/vendors/), one read call per sample, the command and safe-state writes, the
 host-clock pacing of the LabJack backend in real time (clock_nanosleep, no busy loop),
 lateness and lost-sample counting, and the one-line messages for an absent module, an
 absent driver library and a refused configuration.
@@ -24,9 +24,10 @@ from collections import namedtuple
 import pytest
 
 from hardware import vendors
+from hardware.vendors import pacing
 from hardware.adapter import BallScrewRig, RigParams
 from hardware.backends import RigFault, RigTimeout, open_backend
-from hardware.dcp import RigStatus
+from hardware.device import RigStatus
 from hardware.vendors import LabJackBackend, NidaqmxBackend, sleep_until
 from orchestrator.cosim.errors import UsageError
 
@@ -100,7 +101,7 @@ class FakeLJM:
         if self.lines.get("FIO2") == 1:
             self.count += self.gain * (self.lines.get("DAC0", self.offset) - self.offset)
         signed = (int(round(self.count)) + 2**31) % 2**32 - 2**31  # READ_A: two's complement
-        return [float(signed)] + [float(self.lines.get(n, 0.0)) for n in names[1:]]
+        return [float(signed) if n.endswith("_EF_READ_A") else float(self.lines.get(n, 0.0)) for n in names]
 
     def writeLibraryConfigS(self, name, value):  # noqa: N802
         self.calls.append(("writeLibraryConfigS", name, value))
@@ -108,8 +109,38 @@ class FakeLJM:
     def close(self, handle):
         self.calls.append(("close", handle))
 
+    def host_silent(self):
+        """The T-series watchdog's actions as its datasheet gives them, when it is enabled:
+        every DIO its inhibit mask leaves alone and its direction mask makes an output takes
+        its state bit; an enabled DAC takes its value."""
+        if not self.lines.get("WATCHDOG_ENABLE_DEFAULT"):
+            return
+        if self.lines.get("WATCHDOG_DIO_ENABLE_DEFAULT"):
+            inhibit = int(self.lines.get("WATCHDOG_DIO_INHIBIT_DEFAULT", 0))
+            direction = int(self.lines.get("WATCHDOG_DIO_DIRECTION_DEFAULT", 0))
+            state = int(self.lines.get("WATCHDOG_DIO_STATE_DEFAULT", 0))
+            for n in range(23):
+                if direction >> n & 1 and not inhibit >> n & 1:
+                    name = f"FIO{n}" if n < 8 else f"EIO{n - 8}" if n < 16 else f"CIO{n - 16}" if n < 20 else f"MIO{n - 20}"
+                    self.lines[name] = state >> n & 1
+        for dac in ("DAC0", "DAC1"):
+            if self.lines.get(f"WATCHDOG_{dac}_ENABLE_DEFAULT"):
+                self.lines[dac] = self.lines[f"WATCHDOG_{dac}_DEFAULT"]
+
+    def watchdog_calls(self):
+        return [c for c in self.calls if _watchdog_call(c)]
+
     def named(self, kind):
-        return [c for c in self.calls if c[0] == kind]
+        """The calls of this kind, the watchdog's set-up aside (tests/test_vendors.py has its own test)."""
+        return [c for c in self.io() if c[0] == kind]
+
+    def io(self, since: int = 0):
+        """The calls from index ``since`` on that are not the watchdog's set-up."""
+        return [c for c in self.calls[since:] if not _watchdog_call(c)]
+
+
+def _watchdog_call(call) -> bool:
+    return len(call) > 1 and isinstance(call[1], tuple) and str(call[1][0]).startswith("WATCHDOG_")
 
 
 class SimulatedClock:
@@ -236,7 +267,7 @@ def test_labjack_reads_once_per_sample_and_writes_once_per_command(ljm):
     for k in range(5):
         b.write(code, True, samples[-1].sample)
         samples.append(b.read(0.05))
-    new = ljm.calls[n0:]
+    new = ljm.io(n0)
     assert [c[0] for c in new] == ["eReadNames"] + ["eWriteNames", "eReadNames"] * 5
     assert all(c == ("eReadNames", ("DIO0_EF_READ_A",)) for c in new if c[0] == "eReadNames")
     volts = 2.5 + code * 5.0 / 4096
@@ -281,7 +312,9 @@ def test_labjack_safe_state_on_close_and_twice_is_harmless(ljm):
     assert ljm.calls[-1] == ("eWriteNames", ("FIO2", "DAC0"), (1, 2.5))  # off (high), 0 V-equivalent
     b.write(500, True, 3)
     b.close()  # the safe state on its own, then the handle
-    assert ljm.calls[-2:] == [("eWriteNames", ("FIO2", "DAC0"), (1, 2.5)), ("close", FakeLJM.HANDLE)]
+    assert ljm.calls[-3:] == [("eWriteNames", ("FIO2", "DAC0"), (1, 2.5)),
+                              ("eWriteNames", ("WATCHDOG_ENABLE_DEFAULT",), (0,)),  # a clean stop: disarmed
+                              ("close", FakeLJM.HANDLE)]
     n = len(ljm.calls)
     b.close(), b.safe(), b.close()
     assert len(ljm.calls) == n
@@ -301,19 +334,94 @@ def test_labjack_read_error_through_the_adapter_ends_in_the_safe_state(ljm, code
     b = open_backend("labjack://ANY")
     rig = BallScrewRig.factory(b)(RigParams())
     rig.open(P)
+    rig.start()
     u = [0.1]  # N.m
-    for k in range(5):  # the adapter's cycle: outputs (the sample), then the command
-        rig.output(k * P, u)
+    for k in range(5):  # the adapter's cycle: the command for the sample read, the step, the next sample
+        rig.write(u[0])
         rig.update(k * P, u, P)
+        if k < 4:
+            rig.read()
     volts = 2.5 + rig.code * 5.0 / 4096
     assert rig.code == 25 and ljm.named("eWriteNames")[-1] == ("eWriteNames", ("DAC0", "FIO2"), (volts, 1))
     assert rig.timing.misses == 0 and rig.sample.register == round(4 * ljm.gain * (volts - 2.5))
     ljm.read_error = FakeLJMError(code, errorString="LJME_SOMETHING")
     with pytest.raises(kind) as e:
-        rig.output(5 * P, u)
+        rig.read()
     assert "the LabJack at labjack://ANY" in one_line(e) and str(code) in str(e.value)
-    rig.close()  # what the component does on every way out
+    rig.close()  # what the component does on every way out: after a device error the watchdog stays armed
     assert ljm.calls[-2:] == [SAFE_LJ, ("close", FakeLJM.HANDLE)]
+
+
+WATCHDOG_NAMES = ("WATCHDOG_ENABLE_DEFAULT", "WATCHDOG_ADVANCED_DEFAULT", "WATCHDOG_TIMEOUT_S_DEFAULT",
+                  "WATCHDOG_STARTUP_DELAY_S_DEFAULT", "WATCHDOG_STRICT_ENABLE_DEFAULT", "WATCHDOG_RESET_ENABLE_DEFAULT",
+                  "WATCHDOG_DIO_ENABLE_DEFAULT", "WATCHDOG_DIO_DIRECTION_DEFAULT", "WATCHDOG_DIO_STATE_DEFAULT",
+                  "WATCHDOG_DIO_INHIBIT_DEFAULT", "WATCHDOG_DAC0_ENABLE_DEFAULT", "WATCHDOG_DAC0_DEFAULT",
+                  "WATCHDOG_DAC1_ENABLE_DEFAULT", "WATCHDOG_DAC1_DEFAULT")
+
+
+def test_labjack_arms_its_watchdog_at_the_start_and_disarms_it_on_a_clean_stop(ljm):
+    # the T7's watchdog: read first (its settings are in flash), the changed ones written
+    # with the watchdog disabled, then enabled; on a silent host it puts FIO2 (the enable,
+    # active high) low and DAC0 at 2.5 V (code 0), and leaves every other line alone
+    b = labjack("labjack://T7/470012345?watchdog=2")
+    assert ljm.watchdog_calls() == []  # open() does not touch it: the run has not started
+    b.start(0.05)
+    read, write = ljm.watchdog_calls()
+    assert read[0] == "eReadNames" and set(read[1]) == set(WATCHDOG_NAMES) and read[1][0] == WATCHDOG_NAMES[0]
+    names, values = write[1], write[2]
+    assert write[0] == "eWriteNames" and names[0] == names[-1] == "WATCHDOG_ENABLE_DEFAULT" and \
+        (values[0], values[-1]) == (0, 1)
+    assert dict(zip(names[1:-1], values[1:-1])) == {  # what differs from the device's zeros
+        "WATCHDOG_TIMEOUT_S_DEFAULT": 2, "WATCHDOG_DIO_ENABLE_DEFAULT": 1, "WATCHDOG_DIO_DIRECTION_DEFAULT": 1 << 2,
+        "WATCHDOG_DIO_INHIBIT_DEFAULT": (1 << 23) - 1 - (1 << 2), "WATCHDOG_DAC0_ENABLE_DEFAULT": 1,
+        "WATCHDOG_DAC0_DEFAULT": 2.5}
+    b.write(1000, True, 0)
+    assert (ljm.lines["FIO2"], ljm.lines["DAC0"]) == (1, 2.5 + 1000 * 5 / 4096)
+    ljm.lines["FIO4"] = 1  # a line the rig does not use
+    ljm.host_silent()  # the host died: the device's own watchdog acts
+    assert (ljm.lines["FIO2"], ljm.lines["DAC0"], ljm.lines["FIO4"]) == (0, 2.5, 1)
+    b.close()  # a clean stop: the safe state, the watchdog disabled, the handle closed
+    assert ljm.calls[-3:] == [SAFE_LJ, ("eWriteNames", ("WATCHDOG_ENABLE_DEFAULT",), (0,)), ("close", FakeLJM.HANDLE)]
+    # the next run: the settings are in flash already, only the enable is written
+    again = labjack("labjack://T7/470012345?watchdog=2")
+    n = len(ljm.calls)
+    again.start(0.05)
+    assert [c for c in ljm.watchdog_calls() if c in ljm.calls[n:]][-1] == \
+        ("eWriteNames", ("WATCHDOG_ENABLE_DEFAULT",), (1,))
+
+
+def test_labjack_watchdog_with_an_active_low_enable_and_a_tickdac(ljm):
+    # the enable's off level is high: its state bit is set; an LJTick-DAC keeps its voltage
+    # (the T7's watchdog drives DAC0/DAC1 only), so no DAC action
+    b = labjack("labjack://ANY?enable=EIO0&enable_active=low&dac=TDAC0&dac_offset=0&v_max=10&dac_min=-10&dac_max=10")
+    b.start(0.05)
+    _, (_, names, values) = ljm.watchdog_calls()
+    got = dict(zip(names[1:-1], values[1:-1]))
+    assert got["WATCHDOG_DIO_STATE_DEFAULT"] == got["WATCHDOG_DIO_DIRECTION_DEFAULT"] == 1 << 8
+    assert got["WATCHDOG_TIMEOUT_S_DEFAULT"] == 1 and "WATCHDOG_DAC0_ENABLE_DEFAULT" not in got
+    ljm.lines["EIO0"] = 0  # on
+    ljm.host_silent()
+    assert ljm.lines["EIO0"] == 1
+
+
+def test_labjack_watchdog_stays_armed_after_a_device_error_and_can_be_left_alone(ljm, caplog):
+    b = labjack()
+    b.start(0.05)
+    ljm.read_error = FakeLJMError(1263, errorString="LJME_NO_RESPONSE_BYTES_RECEIVED")
+    with pytest.raises(RigTimeout):
+        b.read(0.05)
+    b.close()  # not a clean stop: the watchdog keeps guarding the outputs
+    assert ljm.calls[-2:] == [SAFE_LJ, ("close", FakeLJM.HANDLE)] and ljm.lines["WATCHDOG_ENABLE_DEFAULT"] == 1
+    assert "watchdog stays armed" in caplog.text
+    ljm.read_error = None
+    n = len(ljm.calls)
+    quiet = labjack("labjack://T7/470012345?watchdog=0")
+    quiet.start(0.05)
+    quiet.close()
+    assert not [c for c in ljm.calls[n:] if c in ljm.watchdog_calls()]
+    with pytest.raises(UsageError) as e:
+        open_backend("labjack://ANY?watchdog=0.5")
+    assert "watchdog='0.5' must be an integer in 0..86400" in one_line(e)
 
 
 def test_labjack_write_error_is_a_run_error(ljm):
@@ -373,10 +481,10 @@ def test_labjack_paces_200_samples_at_1khz_in_real_time(ljm, monkeypatch):
     assert len(ljm.named("eReadNames")) == 200
 
 
-@pytest.mark.parametrize("nanosleep", [vendors._CLOCK_NANOSLEEP, None], ids=["clock_nanosleep", "sleep+spin"])
+@pytest.mark.parametrize("nanosleep", [pacing._CLOCK_NANOSLEEP, None], ids=["clock_nanosleep", "sleep+spin"])
 def test_sleep_until_reaches_the_deadline_and_not_much_later(nanosleep):
     if sys.platform.startswith("linux"):
-        assert vendors._CLOCK_NANOSLEEP is not None
+        assert pacing._CLOCK_NANOSLEEP is not None
     start = time.monotonic_ns()
     for k in range(1, 6):
         deadline = start + k * 2_000_000

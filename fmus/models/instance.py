@@ -80,6 +80,11 @@ class ModelInstance:
     def _invalidate(self) -> None:
         self._valid = [False] * len(self._valid)
 
+    def invalidate(self) -> None:
+        """The model's state changed outside a step (the hardware adapter took a sample):
+        its outputs are computed again when next read."""
+        self._invalidate()
+
     # -- variables ------------------------------------------------------------------------
     def get(self, i: int) -> float:
         """The value of variable i (an output is computed if its value is not current)."""

@@ -61,6 +61,11 @@ class ActuatorParams(Params):
         """One DAC step in N.m (0 for an ideal DAC)."""
         return self.lsb_volts * self.torque_per_volt
 
+    @property
+    def code_range(self) -> tuple[int, int]:
+        """The DAC's lowest and highest code, -2^(n-1) .. 2^(n-1) - 1 ((0, 0) for an ideal DAC)."""
+        return (-(2 ** (self.dac_bits - 1)), 2 ** (self.dac_bits - 1) - 1) if self.dac_bits else (0, 0)
+
 
 class Actuator:
     """The DAC and amplifier: :meth:`apply` maps a torque command to the torque delivered."""
@@ -71,8 +76,7 @@ class Actuator:
         self._v_max = params.v_max
         if params.dac_bits:
             self._lsb = params.lsb_volts
-            self._code_min = -(2 ** (params.dac_bits - 1))
-            self._code_max = 2 ** (params.dac_bits - 1) - 1
+            self._code_min, self._code_max = params.code_range
 
     def code(self, u: float) -> int:
         """DAC code for torque command u (N.m); requires dac_bits > 0."""

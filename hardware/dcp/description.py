@@ -1,4 +1,4 @@
-"""The .dcpx slave description: write, read, and the virtual rig's description.
+"""The .dcpx slave description: write and read (the rig's own is in hardware/rig.py).
 
 Element and attribute names follow the DCP 1.0 schema as DCPLib ships it
 (include/xml/dcp/xml/XSD.hpp, DcpSlaveDescriptionWriter.hpp): root
@@ -14,7 +14,7 @@ import enum
 import os
 import uuid as uuid_module
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
+from typing import Iterable
 
 from lxml import etree
 
@@ -163,6 +163,9 @@ class SlaveDescription:
     dat_ports : sequence of (from, to)
         Ports on which the slave can receive DAT_input_output (inclusive ranges; one
         port is written as ``<AvailablePort>``). Empty: the control port only.
+    param_ports : sequence of (from, to)
+        Ports on which the slave can receive DAT_parameter (``<DAT_parameter>``); empty:
+        none (DCPLib then refuses every CFG_param_network_information).
     """
 
     name: str
@@ -174,6 +177,7 @@ class SlaveDescription:
     op_modes: frozenset[OpMode] = frozenset({OpMode.SRT})
     dat_host: str | None = None
     dat_ports: tuple[tuple[int, int], ...] = ()
+    param_ports: tuple[tuple[int, int], ...] = ()
     max_pdu_size: int = 65507
     can_accept_config_pdus: bool = True
     can_handle_reset: bool = True
@@ -189,6 +193,7 @@ class SlaveDescription:
         object.__setattr__(self, "time_resolutions", tuple(self.time_resolutions))
         object.__setattr__(self, "op_modes", frozenset(OpMode(m) for m in self.op_modes))
         object.__setattr__(self, "dat_ports", tuple(tuple(r) for r in self.dat_ports))
+        object.__setattr__(self, "param_ports", tuple(tuple(r) for r in self.param_ports))
         object.__setattr__(self, "dat_host", self.dat_host or self.host)
         names = [v.name for v in self.variables]
         vrs = [v.value_reference for v in self.variables]
@@ -245,6 +250,10 @@ class SlaveDescription:
             return port == self.port
         return any(lo <= port <= hi for lo, hi in self.dat_ports)
 
+    def accepts_param_port(self, port: int) -> bool:
+        """Whether the slave can receive DAT_parameter on ``port``."""
+        return any(lo <= port <= hi for lo, hi in self.param_ports)
+
     # --- XML --------------------------------------------------------------------------
     def to_xml(self) -> bytes:
         """The .dcpx document (UTF-8, with XML declaration)."""
@@ -291,12 +300,10 @@ class SlaveDescription:
         if self.max_pdu_size != 65507:
             udp.set("maxPduSize", str(self.max_pdu_size))
         etree.SubElement(udp, "Control", host=self.host, port=str(self.port))
-        dat = etree.SubElement(udp, "DAT_input_output", host=self.dat_host)
-        for lo, hi in self.dat_ports or ((self.port, self.port),):
-            if lo == hi:
-                etree.SubElement(dat, "AvailablePort", port=str(lo))
-            else:
-                etree.SubElement(dat, "AvailablePortRange", **{"from": str(lo), "to": str(hi)})
+        _xml_ports(etree.SubElement(udp, "DAT_input_output", host=self.dat_host),
+                   self.dat_ports or ((self.port, self.port),))
+        if self.param_ports:
+            _xml_ports(etree.SubElement(udp, "DAT_parameter", host=self.dat_host), self.param_ports)
 
     def write(self, path: str | os.PathLike) -> None:
         """Write the .dcpx file."""
@@ -319,6 +326,14 @@ class SlaveDescription:
         """Read a .dcpx file."""
         with open(path, "rb") as f:
             return cls.from_xml(f.read(), source=os.fspath(path))
+
+
+def _xml_ports(parent, ranges) -> None:
+    for lo, hi in ranges:
+        if lo == hi:
+            etree.SubElement(parent, "AvailablePort", port=str(lo))
+        else:
+            etree.SubElement(parent, "AvailablePortRange", **{"from": str(lo), "to": str(hi)})
 
 
 def _xml_variable(parent, v: Variable) -> None:
@@ -433,20 +448,23 @@ class _Reader:
             self.fail(tp, "no <UDP_IPv4>: this package speaks DCP over UDP_IPv4")
         control = self.child(udp, "Control")
         dat = self.child(udp, "DAT_input_output", required=False)
-        dat_ports, dat_host = [], None
-        if dat is not None:
-            dat_host = dat.get("host") or None
-            for e in dat:
-                if e.tag == "AvailablePort":
-                    p = self.attr(e, "port", int, required=True)
-                    dat_ports.append((p, p))
-                elif e.tag == "AvailablePortRange":
-                    dat_ports.append((self.attr(e, "from", int, required=True),
-                                      self.attr(e, "to", int, required=True)))
         return dict(host=self.attr(control, "host", required=True),
                     port=self.attr(control, "port", int, required=True),
-                    dat_host=dat_host, dat_ports=tuple(dat_ports),
+                    dat_host=(dat.get("host") or None) if dat is not None else None,
+                    dat_ports=self.ports(dat),
+                    param_ports=self.ports(self.child(udp, "DAT_parameter", required=False)),
                     max_pdu_size=self.attr(udp, "maxPduSize", int, 65507))
+
+    def ports(self, element) -> tuple[tuple[int, int], ...]:
+        """The AvailablePort / AvailablePortRange of a DAT element, as inclusive ranges."""
+        ranges = []
+        for e in (element if element is not None else ()):
+            if e.tag == "AvailablePort":
+                p = self.attr(e, "port", int, required=True)
+                ranges.append((p, p))
+            elif e.tag == "AvailablePortRange":
+                ranges.append((self.attr(e, "from", int, required=True), self.attr(e, "to", int, required=True)))
+        return tuple(ranges)
 
     def variable(self, e) -> Variable:
         name = self.attr(e, "name", required=True)
@@ -492,59 +510,3 @@ def _parse_bool(raw: str) -> bool:
     if raw in ("false", "0"):
         return False
     raise ValueError(raw)
-
-
-# --- the virtual rig ---------------------------------------------------------------------
-
-class RigStatus(enum.IntFlag):
-    """Bits of the rig's ``status`` output (UInt16)."""
-
-    WATCHDOG_TRIPPED = 1 << 0   # no DAT_input_output for watchdog_steps steps: 0 V forced
-    LIMIT = 1 << 1              # a position limit switch is active
-    AMPLIFIER_ENABLED = 1 << 2  # the amplifier enable line is on
-    FAULT = 1 << 3              # the amplifier or the rig reports a fault
-
-
-#: the rig's identity (uuid5 of urn:ballscrew-cosim:dcp:virtual-rig)
-RIG_UUID = uuid_module.UUID("b9799275-ca85-5207-b325-b1e8e69e3068")
-
-#: the rig's variables (value references 1..8)
-RIG_VARIABLES: tuple[Variable, ...] = (
-    Variable("dac_code", 1, Causality.INPUT, DataType.int32, start=0,
-             description="DAC code, signed; 0 is 0 V at the amplifier input"),
-    Variable("enable", 2, Causality.INPUT, DataType.uint8, start=0, min=0, max=1,
-             description="amplifier enable: 1 on, 0 off"),
-    Variable("encoder_count", 3, Causality.OUTPUT, DataType.uint32, start=0,
-             description="raw encoder counter register, counts, wraps modulo 2**32"),
-    Variable("status", 4, Causality.OUTPUT, DataType.uint16, start=0,
-             description="bit flags: 0 watchdog tripped, 1 limit, 2 amplifier enabled, "
-                         "3 fault"),
-    Variable("rig_time_ns", 5, Causality.OUTPUT, DataType.uint64, start=0,
-             description="the rig's own clock at the sampling instant, ns"),
-    Variable("sample", 6, Causality.OUTPUT, DataType.uint32, start=0,
-             description="sample counter, +1 per step, wraps modulo 2**32"),
-    Variable("command_for", 7, Causality.INPUT, DataType.uint32, start=0,
-             description="the sample this command answers (the master's deadline check)"),
-    Variable("applied_for", 8, Causality.OUTPUT, DataType.uint32, start=0,
-             description="command_for of the command in force at this sample (a command is on time "
-                         "when the next sample carries its number)"),
-)
-
-
-def rig_description(host: str, port: int, time_res: tuple[int, int] = (1, 1000), *,
-                    variables: Sequence[Variable] = RIG_VARIABLES,
-                    uuid: uuid_module.UUID = RIG_UUID,
-                    name: str = "ballscrew_rig") -> SlaveDescription:
-    """The .dcpx of the virtual rig: SRT over UDP_IPv4 at ``host:port``.
-
-    ``time_res`` (numerator, denominator) seconds is the rig's fixed sample period;
-    DAT_input_output is received on the control port.
-    """
-    numerator, denominator = time_res
-    return SlaveDescription(
-        name=name, uuid=uuid, variables=tuple(variables), host=host, port=port,
-        time_resolutions=(TimeResolution(numerator, denominator, fixed=True,
-                                         recommended=True),),
-        op_modes=frozenset({OpMode.SRT}), dat_ports=((port, port),),
-        description="ball-screw rig: DAC, amplifier enable and the sample a command answers in; "
-                    "encoder counter, status, rig clock, sample counter and the command in force out")

@@ -121,3 +121,54 @@ class UdpTransport:
         except OSError:
             where = "closed"
         return f"UdpTransport({where})"
+
+
+class CaptureTransport:
+    """A transport that writes every PDU it receives and sends to a text file, one line
+    each: ``seconds  M->S|S->M  hex bytes`` (seconds on the monotonic clock since it was
+    opened; M->S is what arrived, S->M what left), the format of hardware/PROTOCOL.md's
+    captured session. For a slave: what a firmware author or a test sees on the wire."""
+
+    def __init__(self, inner, path, *, flush_interval: float = 0.02) -> None:
+        import time
+
+        self.inner = inner
+        self.protocol = inner.protocol
+        self._file = open(path, "w", buffering=1 << 16)
+        self._now = time.monotonic
+        self._t0 = self._now()
+        self._flush_every, self._flushed = flush_interval, self._t0
+
+    def __getattr__(self, name):  # tx_filter, stats, local_address, ...
+        return getattr(self.inner, name)
+
+    def _write(self, direction: str, pdu: bytes) -> None:
+        now = self._now()
+        self._file.write(f"{now - self._t0:.6f}  {direction}  {pdu.hex(' ')}\n")
+        if now - self._flushed >= self._flush_every:
+            self.flush()
+
+    def flush(self) -> None:
+        self._flushed = self._now()
+        self._file.flush()
+
+    def fileno(self) -> int:
+        return self.inner.fileno()
+
+    def receive(self):
+        got = self.inner.receive()
+        for pdu, _ in got:
+            self._write("M->S", pdu)
+        return got
+
+    def send(self, pdu: bytes, peer) -> bool:
+        sent = self.inner.send(pdu, peer)
+        if sent is not False:
+            self._write("S->M", pdu)
+        return sent
+
+    def close(self) -> None:
+        try:
+            self._file.close()
+        finally:
+            self.inner.close()

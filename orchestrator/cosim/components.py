@@ -33,10 +33,20 @@ class VariableInfo:
 
 
 class Component(ABC):
-    """A co-simulation unit with named variables and a fixed-step do_step."""
+    """A co-simulation unit with named variables and a fixed-step do_step.
+
+    A component whose device samples on its own clock (the hardware adapter) sets
+    ``owns_clock`` and gives the master the cycle's I/O as explicit steps (ros2_control's
+    read and write), never inside a get or a do_step: ``start_clock(t0) -> t0`` starts
+    the device and takes its first sample; ``write()`` sends the command computed from
+    the inputs just set; ``read() -> t`` waits for the next sample and returns its time
+    (t0 + its sample number since the first times the step: later than one step on when
+    samples were lost). The master then follows that clock (:mod:`.master`).
+    """
 
     name: str
     variables: dict[str, VariableInfo]
+    owns_clock: bool = False
 
     def inputs(self) -> list[str]:
         return [n for n, v in self.variables.items() if v.causality == "input"]

@@ -16,6 +16,20 @@ hardware adapter). Each communication step n, at t_n:
 3. **do_step(t_n, h)** on every component, in the system's order.
 
 The final point t_N is exchanged and recorded without a step.
+
+A component that owns the clock (``owns_clock``: a rig whose device samples on its own
+clock, :class:`.components.Component`) paces the loop and says what time it is: the
+loop starts its clock, then each cycle is ros2_control's read / update / write::
+
+    t = device.start_clock(t_0)                  # the first sample
+    loop: exchange and record at t               # the sample's outputs in, the controller's u out
+          device.write()                         # the command for this sample goes out
+          do_step(t, h) on every component
+          t = device.read()                      # waits for the next sample: its time
+          (samples lost: the others catch up with one more step to t)
+
+so the run's time is the device's sample number times h, lost samples included, and it
+ends with the first sample at or after the stop time.
 """
 from __future__ import annotations
 
@@ -82,6 +96,7 @@ class RunStats:
     signal: int | None = None  # the signal that interrupted the run (SIGINT, SIGTERM)
     error: str | None = None
     realtime: dict | None = None
+    time: float | None = None  # the time the run reached (the last recorded point)
 
 
 class Master:
@@ -104,6 +119,11 @@ class Master:
         self.algorithm = algorithm
         self._check_connections()
         self.stages = self._plan()
+        clocks = [c for c in self.components if getattr(c, "owns_clock", False)]
+        if len(clocks) > 1:
+            raise UsageError(f"components {', '.join(c.name for c in clocks)} each own a clock; a run can follow "
+                             "one device's clock only")
+        self.device = clocks[0] if clocks else None
 
     # -- planning --------------------------------------------------------------
     def _check_connections(self) -> None:
@@ -237,9 +257,12 @@ class Master:
         failure: CosimError | None = None
         t0 = _time.perf_counter()
         clock = {"t": start_time}
+        if pacer is not None and self.device is not None:
+            raise UsageError(f"component {self.device.name!r} owns the clock; a run on it cannot be paced as well")
+        loop = self._device_loop if self.device is not None else self._loop
         try:
             with signals.scope():
-                self._loop(start_time, n, schedule, recorder, stats, clock, progress, pacer)
+                loop(start_time, n, schedule, recorder, stats, clock, progress, pacer)
         except signals.Stopped as exc:  # a safe point outside the loop's own check (the pacer's sleep)
             stats.interrupted, stats.signal = True, exc.signum
         except KeyboardInterrupt:
@@ -250,6 +273,8 @@ class Master:
             failure = CosimError(f"{type(exc).__name__}: {exc}")
             failure.__cause__ = exc
         finally:
+            if stats.time is None:  # the fixed-step loop: the steps done (a device's loop sets it)
+                stats.time = start_time + stats.steps * self.step
             try:
                 recorder.close()
             except CosimError as exc:  # the last flush failed (a full disk): the run failed
@@ -310,6 +335,37 @@ class Master:
                 watch.look(k + 1)
         t = clock["t"] = start_time + n * h
         recorder.append(t, self.exchange(schedule))
+
+    def _device_loop(self, start_time, n, schedule, recorder, stats, clock, progress, pacer) -> None:
+        """The cycles on a device's clock (module docstring): from its first sample to the
+        first at or after start_time + n h."""
+        h, device = self.step, self.device
+        others = [c for c in self.components if c is not device]
+        stop = start_time + n * h - 1e-9 * h
+        watch = _CostWatch(n)
+        t = clock["t"] = device.start_clock(start_time)
+        while True:
+            recorder.append(t, self.exchange(schedule))
+            stats.time = t
+            if t >= stop:
+                return
+            if signals.requested():  # SIGINT/SIGTERM: between two cycles, never inside a call
+                stats.interrupted, stats.signal = True, signals.requested()
+                return
+            device.write()
+            for comp in self.components:
+                comp.do_step(t, h)
+            recorder.maybe_flush()  # after the command went out
+            stats.steps += 1
+            t_next = device.read()
+            if t_next > t + h * (1 + 1e-9):  # samples lost: the others follow the device's clock
+                for comp in others:
+                    comp.do_step(t + h, t_next - t - h)
+            t = clock["t"] = t_next
+            if progress is not None:
+                progress(t)
+            if not stats.steps & 255:
+                watch.look(stats.steps)
 
     def close(self) -> None:
         for comp in self.components:

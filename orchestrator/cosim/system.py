@@ -284,7 +284,7 @@ def _run(path, stop_time, step, algorithm, parameter_sets, overrides, record, ou
         if failure is None:
             info.update({"status": "interrupted" if stats.interrupted else "completed", "steps": stats.steps,
                          "signal": signal.Signals(stats.signal).name if stats.signal else None,
-                         "stop_reached": desc.start_time + stats.steps * h,
+                         "stop_reached": stats.time if stats.time is not None else desc.start_time + stats.steps * h,
                          "wall_time_s": stats.wall_time, "realtime": stats.realtime})
         if out is not None:
             _write_json(out.with_suffix(".meta.json"), info)

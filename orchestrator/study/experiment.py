@@ -100,6 +100,13 @@ _NOMINAL = ("T_c", "T_s", "q_dot_s", "sigma_0", "sigma_1", "sigma_2")
 _ESTIMATOR_ON = {mode: int(number in (ABFORO, ORACLE)) for mode, number in MODES.items()}
 
 
+def told_the_truth(mode: float) -> bool:
+    """Whether a controller mode (its number) is the oracle's row: the one told the
+    simulated plant's true friction state and disturbance, which only a simulation has
+    (so no rig can run it)."""
+    return mode == MODES["oracle"]
+
+
 def oracle_nominal(plant: Mapping[str, float]) -> dict[str, float]:
     """The oracle's nominal model: the plant's true friction at t = 0 (controller-relative)."""
     f = PlantParams.from_flat(plant).true_friction(0.0)
