@@ -36,13 +36,13 @@ def hil_session(component_name: str, priority: int | None, warn=print, output=No
         from orchestrator.study.experiment import told_the_truth
 
         rig = next(c for c in system.components if c.name == component_name)
-        for conn in system.dropped:
-            warn(f"cosim: note: {conn} is not connected: the rig has no "
-                 f"{conn.src_var if conn.src == component_name else conn.dst_var}")
         mode = system.start_values.get("controller", {}).get("mode")
         if mode is not None and told_the_truth(mode):
             raise UsageError("the oracle row (controller.mode = %g) needs the simulated plant's true friction and "
                              "disturbance, which a rig does not report; use another controller mode on a rig" % mode)
+        for conn in system.dropped:
+            warn(f"cosim: note: {conn} is not connected: the rig has no "
+                 f"{conn.src_var if conn.src == component_name else conn.dst_var}")
         return _session(rig, priority, warn, output, report)
 
     yield session

@@ -3,7 +3,12 @@
 
 Every process runs with a timeout (no test can hang); every fault test checks the exit
 status, the one-line message, that the log up to the fault is readable, and, where the
-rig survives, that the rig's own log ends with the safe command (0 V, amplifier off).
+rig survives, the safe state on every way out, where it matters: the last commands on the
+wire (the rig's capture of what it received: dac_code 0, enable 0) and the rig's own
+record of the state it was left in (0 V, no torque, the amplifier-enabled bit off).
+
+Bounds are physical (an error in rad, a time on the rig's clock), not scheduling luck:
+the machine is shared and CI runs the suite on both cores; each bound says why.
 """
 from __future__ import annotations
 
@@ -36,10 +41,11 @@ class Rig:
 
     def __init__(self, tmp: Path, *args: str, listen: str | None = None):
         self.log = tmp / f"rig_{free_port()}.csv"
+        self.capture = self.log.with_suffix(".wire.txt")
         self.listen = listen or f"udp://127.0.0.1:{free_port()}"
         self.proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "rig", "--listen", self.listen,
-                                      "--log", str(self.log), "--once", *args], env=ENV, cwd=ROOT,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                      "--log", str(self.log), "--capture", str(self.capture), "--once", *args],
+                                     env=ENV, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         line = self._readline(30)
         assert "listening on" in line, line + self.proc.stderr.read()
         self.url = line.split("listening on ", 1)[1].split(" (")[0]
@@ -62,6 +68,18 @@ class Rig:
         from fmpy.util import read_csv
 
         return read_csv(str(self.log))
+
+    def commands(self) -> list[tuple[float, int, int, int]]:
+        """Every DAT_input_output the rig received, from its capture: (s, dac_code, enable,
+        command_for), decoded here by hand (type u8, seq u16, data_id u16, i32, u8, u32)."""
+        out = []
+        for line in self.capture.read_text().splitlines():
+            t, direction, data = line.split("  ", 2)
+            pdu = bytes.fromhex(data)
+            if direction == "M->S" and pdu[0] == 0xF0 and len(pdu) == 14:
+                _, _, data_id, code, enable, command_for = struct.unpack("<BHHiBI", pdu)
+                out.append((float(t), code, enable, command_for))
+        return out
 
 
 @pytest.fixture
@@ -96,9 +114,16 @@ def measured_rms(result, t0: float) -> float:
 
 
 def ends_safe(rig: Rig) -> bool:
-    """The rig's own record: the last command in force was 0 V with the amplifier off."""
+    """The safe state where it matters: the last commands that reached the rig (its capture
+    of the wire) were 0 V with the amplifier off, and its own record says it was left so:
+    the last command in force 0 V and disabled, no torque, and the status of the state it
+    is in (the amplifier-enabled bit, 4, off)."""
     rows = rig.records()
-    return rows["dac_code"][-1] == 0 and rows["enable"][-1] == 0 and rows["torque"][-1] == 0.0
+    last = rig.commands()[-3:]  # the safe command goes out three times on every way out
+    on_the_wire = len(last) == 3 and all(code == 0 and enable == 0 for _, code, enable, _ in last)
+    recorded = rows["dac_code"][-1] == 0 and rows["enable"][-1] == 0 and rows["torque"][-1] == 0.0 \
+        and int(rows["status"][-1]) & 4 == 0 and rows["sent"][-1] == 0
+    return on_the_wire and recorded
 
 
 def one_line(stderr: str, must: str) -> None:
@@ -108,7 +133,8 @@ def one_line(stderr: str, must: str) -> None:
 
 # -- the closed loop on the rig --------------------------------------------------------------
 def test_hil_over_udp_tracks_like_the_simulation(system, rig_factory, tmp_path):
-    # 10 s at 1 kHz on loopback; the measured tracking error over [5, 10] s against the
+    # 10 s at 1 kHz on loopback with the default policies (the stale-sample check on): not
+    # stopped on the loaded machine; the measured tracking error over [5, 10] s against the
     # simulated run of the same scenario (S1, R1, ABFO, in process): within 2x (measured 1.0x)
     from orchestrator.study.runner import run_closed_loop
 
@@ -159,7 +185,14 @@ def test_the_rig_describes_itself():
 @pytest.mark.parametrize("args, message", [
     (["hil", "SYSTEM", "--rig", "tcp://x:1"], "unknown kind of rig"),
     (["hil", "SYSTEM", "--rig", "udp://127.0.0.1:99999"], "port in 1..65535"),
+    (["hil", "SYSTEM", "--rig", "udp://256.1.1.1:9999"], "256.1.1.1 is not an IPv4 address"),
+    (["hil", "SYSTEM", "--rig", "udp://nohost.invalid:9999"], "'nohost.invalid' does not resolve"),  # RFC 6761
+    (["hil", "SYSTEM", "--rig", "udp://127.0.0.1:9999?baud=1"], "udp:// takes no options"),
     (["hil", "SYSTEM", "--rig", "serial:///dev/nonexistent-tty"], "cannot open"),
+    (["hil", "SYSTEM", "--rig", "serial:///dev/null?baud=abc"], "baud='abc' is not a baud rate"),
+    (["hil", "SYSTEM", "--rig", "labjack://ANY?watchdog=-1"], "watchdog='-1'"),
+    (["hil", "SYSTEM", "--rig", "udp://127.0.0.1:9999", "--set", "controller.mode=3"], "oracle row"),
+    (["rig", "--fault", "lag"], "lag takes a time"),
     (["rig", "--fault", "explode"], "unknown fault"),
     (["rig", "--fault", "drop=2"], "[0, 1]"),
     (["rig", "--set", "plant.J=-1"], "J = -1"),
@@ -227,7 +260,124 @@ def test_the_rig_answers_the_standard_sequence_byte_by_byte(rig_factory):
     assert rig.proc.wait(10) == 0
 
 
+def test_a_foreign_dcp_slave_is_bad_input_before_anything_is_sent(system, tmp_path):
+    # DCPLib's example slave (example/master/Example-Slave-Description.xml: outputs y,
+    # inputs a, 10 ms) served by a DCP slave in its own process: one line naming what is
+    # missing, exit 2, no traceback and no "sending the safe command failed" (nothing was
+    # configured, nothing sent: the slave saw no datagram)
+    port = free_port()
+    dcpx = tmp_path / "Example-Slave-Description.dcpx"
+    dcpx.write_text(EXAMPLE_SLAVE.replace("8080", str(port)))
+    server = subprocess.Popen([sys.executable, "-c", SERVE_DESCRIPTION, str(dcpx)], env=ENV, cwd=ROOT,
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert "serving" in server.stdout.readline()
+        r = hil(system, dcpx, tmp_path / "foreign.csv", "--stop-time", 1, timeout=60)
+        out, err = server.communicate("stop\n", timeout=20)
+    finally:
+        if server.poll() is None:
+            server.kill()
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr and "safe command" not in r.stderr, r.stderr
+    assert "the DCP slave 'dcpslave' is not a ball-screw rig: it has no variable dac_code, enable, encoder_count, " \
+           "status, rig_time_ns, sample, command_for, applied_for (it has y, a)" in lines[0]
+    assert out.split() == ["received", "0"], (out, err)
+    assert not (tmp_path / "foreign.csv").exists()
+
+
+EXAMPLE_SLAVE = """<?xml version="1.0" encoding="UTF-8"?>
+<dcpSlaveDescription dcpMajorVersion="1" dcpMinorVersion="0" dcpSlaveName="dcpslave"
+    uuid="b5279485-720d-4542-9f29-bee4d9a75ef9">
+  <OpMode><SoftRealTime/></OpMode>
+  <TimeRes><Resolution numerator="1" denominator="100" fixed="true" recommended="true"/></TimeRes>
+  <TransportProtocols>
+    <UDP_IPv4>
+      <Control host="127.0.0.1" port="8080"/>
+      <DAT_input_output host="127.0.0.1"><AvailablePortRange from="2048" to="65535"/></DAT_input_output>
+      <DAT_parameter host="127.0.0.1"><AvailablePortRange from="2048" to="65535"/></DAT_parameter>
+    </UDP_IPv4>
+  </TransportProtocols>
+  <CapabilityFlags canAcceptConfigPdus="true" canHandleReset="true" canHandleVariableSteps="true"
+      canMonitorHeartbeat="false" canProvideLogOnRequest="true" canProvideLogOnNotification="true"/>
+  <Variables>
+    <Variable name="y" valueReference="1"><Output><Float64 start="10.0"/></Output></Variable>
+    <Variable name="a" valueReference="2"><Input><Float64 start="0"/></Input></Variable>
+  </Variables>
+</dcpSlaveDescription>
+"""
+
+SERVE_DESCRIPTION = """
+import sys
+from hardware.dcp import DcpSlave, SlaveDescription
+slave = DcpSlave(SlaveDescription.read(sys.argv[1])).start()
+print("serving", flush=True)
+sys.stdin.readline()
+slave.close()
+print("received", slave.transport.stats.received, flush=True)
+"""
+
+
 # -- faults -------------------------------------------------------------------------------------
+def test_stale_samples_stop_the_run_in_the_safe_state(system, rig_factory, tmp_path):
+    # from 1 s each sample leaves the rig 3 ms later than the one before (--fault lag): the
+    # controller would act on ever older measurements (without the check the loop went
+    # unstable and only the velocity limit stopped it, 2 s later, with |q - q_d| 2.8 rad).
+    # The newest sample is older than 5 ms from the second sample after the fault and the
+    # run stops 5 ms later by the host's clock: before the tracking error grows (bound:
+    # 0.01 rad, the issue's; R1's own error is about 1e-4 rad)
+    rig = rig_factory("--fault", "lag=3ms@1")
+    out = tmp_path / "stale.csv"
+    r = hil(system, rig.url, out, "--stop-time", 3)
+    assert r.returncode == 1, r.stderr
+    one_line(r.stderr, "stale samples")
+    result = read(out)
+    assert 1.0 <= result["time"][-1] < 1.5  # the rig's time: the fault is at 1 s, the stop a few samples after
+    assert np.max(np.abs(result["plant.q"] - result["trajectory.q_d"])) < 0.01
+    assert rig.proc.wait(10) == 0 and ends_safe(rig)
+    rows = rig.records()
+    assert np.max(np.abs(rows["q_true"] - np.interp(rows["time"], result["time"], result["trajectory.q_d"]))) < 0.01
+    # the timing report of a failed run: printed, in meta.json and beside the output
+    assert "rig timing:" in r.stdout and json.loads(out.with_suffix(".timing.json").read_text())["samples"] > 900
+    assert json.loads(out.with_suffix(".meta.json").read_text())["hardware"]["max_newest_age_ms"] > 5.0
+
+
+def test_lost_samples_the_run_follows_the_rigs_clock(system, rig_factory, tmp_path):
+    # from 1 s a twentieth of the samples are lost: the run's time is the rig's sample
+    # number times the step, so every row's time is the rig's clock at that sample less
+    # the first one's, the last row is at the stop time or the first sample after it, and
+    # fewer rows than samples were recorded
+    rig = rig_factory("--fault", "drop=0.05@1", "--seed", "5")
+    out = tmp_path / "drop.csv"
+    r = hil(system, rig.url, out, "--stop-time", 3)
+    assert r.returncode == 0, r.stderr
+    result = read(out)
+    rig_time = result["plant.rig_time"] - result["plant.rig_time"][0]
+    np.testing.assert_allclose(result["time"], rig_time, rtol=0, atol=1e-9)
+    lost = int(result["plant.lost"][-1])
+    assert 3.0 <= result["time"][-1] < 3.0 + 0.011  # at most 10 in a row are lost (max_lost)
+    assert 50 <= lost <= 200 and len(result) == 3001 + round((result["time"][-1] - 3.0) * 1e3) - lost
+    meta = json.loads(out.with_suffix(".meta.json").read_text())
+    assert meta["stop_reached"] == pytest.approx(result["time"][-1], abs=1e-9) and meta["hardware"]["lost"] == lost
+    assert rig.proc.wait(10) == 0 and ends_safe(rig)
+
+
+def test_a_constant_delay_is_late_not_stale(system, rig_factory, tmp_path):
+    # --fault delay=3ms: every sample 3 ms late, constant, the rig still samples on time:
+    # below the 5 ms bound the samples are not stale, but no command can be in force at
+    # the next sample (it leaves 3 ms after that sample's instant): missed deadlines
+    rig = rig_factory("--fault", "delay=3ms@1")
+    out = tmp_path / "delay.csv"
+    r = hil(system, rig.url, out, "--stop-time", 2)
+    assert r.returncode == 0, r.stderr
+    result = read(out)
+    assert len(result) == 2001 and result["plant.misses"][-1] >= 900  # (nearly) every one from 1 s
+    late = result["plant.lateness"][result["time"] > 1.01]
+    assert np.median(late) == pytest.approx(3e-3, abs=1e-3)  # the delay, plus or minus the machine's jitter
+    assert rig.proc.wait(10) == 0 and ends_safe(rig)
+
+
+
 def test_rig_killed_mid_run(system, rig_factory, tmp_path):
     rig = rig_factory("--fault", "die@1")  # the rig process ends at 1 s, no goodbye
     out = tmp_path / "die.csv"
