@@ -429,6 +429,9 @@ def test_register_is_checked(make_rig, pdu, code):
     (network(0x26, 1, 1, 9), ErrorCode.INVALID_NETWORK_INFORMATION),    # port not in .dcpx
     (network(0x26, 1, 1, 9, transport=4), ErrorCode.INVALID_TRANSPORT_PROTOCOL),  # TCP
     (network(0x25, 1, 2, 9000, transport=3), ErrorCode.INVALID_TRANSPORT_PROTOCOL),  # USB
+    (network(0x25, 1, 2, 0), ErrorCode.INVALID_NETWORK_INFORMATION),    # target port 0: our extension
+    (struct.pack("<BHBHHQB", 0x28, 1, 1, 1, 0, 1, 6), ErrorCode.INVALID_VALUE_REFERENCE),  # an input, not a parameter
+    (struct.pack("<BHBQB", 0x27, 1, 1, 0, 0) + b"\x00", ErrorCode.INVALID_VALUE_REFERENCE),   # CFG_parameter vr 0
 ])
 def test_configuration_requests_are_checked(make_rig, pdu, code):
     slave, client = make_rig()
@@ -629,3 +632,158 @@ def test_dat_on_a_separate_port(make_rig):
     finally:
         slave.close()
         client.close()
+
+
+# --- the transition table against hardware/PROTOCOL.md -------------------------------------
+
+def _doc_table(after: str, header: str) -> dict[str, dict[str, tuple[str, ...]]]:
+    """{state: {request or event: (states entered)}} from a table of PROTOCOL.md section 4."""
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "hardware" / "PROTOCOL.md").read_text()
+    text = doc[doc.index(after):]
+    text = text[text.index(header):]
+    rows = {}
+    for line in text.splitlines()[2:]:
+        if not line.startswith("|"):
+            break
+        state, entries = (cell.strip() for cell in line.strip("|").split("|"))
+        rows[state] = {}
+        for entry in entries.split(";"):
+            what, entered = (part.strip() for part in entry.split(":"))
+            rows[state][what] = () if entered == "—" else tuple(x.strip() for x in entered.split(","))
+    return rows
+
+
+def test_the_transition_table_is_the_one_in_protocol_md():
+    from hardware.dcp.constants import PduType
+    from hardware.dcp.protocol import CLOCK_TRANSITIONS, ERROR_TRANSITION, TRANSITIONS
+
+    groups = {"CFG_*": [t.name for t in PduType if 0x20 <= t <= 0x2B and t != PduType.CFG_logging],
+              "DAT_*": ["DAT_input_output", "DAT_parameter"]}
+    doc = _doc_table("**The transition table**", "| state | request: states entered |")
+    expanded = {}
+    for state, requests in doc.items():
+        expanded[state] = {}
+        for what, entered in requests.items():
+            for name in groups.get(what, [what]):
+                expanded[state][name] = entered
+    code = {s.name: {t.name: tuple(x.name for x in entered) for t, entered in row.items()}
+            for s, row in TRANSITIONS.items()}
+    assert expanded == code
+    own = _doc_table("The transitions the slave makes on its own", "| state | event: states entered |")
+    assert own.pop("every state but ALIVE") == {"error": tuple(s.name for s in ERROR_TRANSITION)}
+    assert own == {s.name: {event: tuple(x.name for x in entered)}
+                   for (s, event), entered in CLOCK_TRANSITIONS.items()}
+
+
+def test_every_row_of_the_table_is_reachable_and_the_others_refused(make_rig):
+    # the table has no dead rows: each state in it is one a request can find the slave in
+    # (entered and left by requests alone, from ALIVE), and a request without a row is refused
+    from hardware.dcp.protocol import CLOCK_TRANSITIONS, ERROR_TRANSITION, TRANSITIONS
+
+    reachable, frontier = {State.ALIVE}, [State.ALIVE]
+    while frontier:
+        state = frontier.pop()
+        ways = [*TRANSITIONS.get(state, {}).values(), *(e for (s, _), e in CLOCK_TRANSITIONS.items() if s == state)]
+        if state != State.ALIVE:
+            ways.append(ERROR_TRANSITION)
+        for entered in ways:
+            if entered and entered[-1] not in reachable:
+                reachable.add(entered[-1])
+                frontier.append(entered[-1])
+    assert set(TRANSITIONS) == reachable  # where the slave comes to rest: each has its row, no row is dead
+    slave, client = make_rig()
+    seq = configure(client, client.slave[1])
+    client.request(stc(0x03, seq, State.CONFIGURATION), ack(seq), ntf(2), ntf(3))
+    # PREPARED: no STC_run, no STC_initialize, no CFG_*, no STC_deregister
+    P = ErrorCode.PROTOCOL_ERROR_PDU_NOT_ALLOWED_IN_THIS_STATE
+    client.request(run(seq + 1, State.PREPARED), nack(seq + 1, seq + 2, P))
+    client.request(stc(0x05, seq + 2, State.PREPARED), nack(seq + 2, seq + 3, P))
+    client.request(time_res(seq + 3, 1, 1000), nack(seq + 3, seq + 4, P))
+    client.request(stc(0x02, seq + 4, State.PREPARED), nack(seq + 4, seq + 5, P))
+    client.request(stc(0x09, seq + 5, State.PREPARED), ack(seq + 5), ntf(15), ntf(16))  # STC_stop: it is there
+
+
+# --- sequence ids after STC_reset and CFG_clear, tunable parameters, start_time ---------------
+
+def test_after_reset_and_clear_the_sequence_restarts_from_the_register_id(make_rig):
+    # DCPLib: STC_reset and CFG_clear set the expected id back to the STC_register one
+    # (segNumsIn[masterId] = seqAtRegister): the next request carries that id + 1
+    slave, client = make_rig()
+    client.request(register(40), ack(40), ntf(State.CONFIGURATION))
+    client.request(time_res(41, 1, 1000), ack(41))
+    client.request(struct.pack("<BHB", 0x24, 42, 1), ack(42))                       # CFG_clear
+    client.request(time_res(43, 1, 1000), nack(43, 41, ErrorCode.INVALID_SEQUENCE_ID))
+    client.request(time_res(41, 1, 1000), ack(41))
+    client.request(stc(0x03, 42, State.CONFIGURATION), ack(42), ntf(2), ntf(3))     # with a fixed time_res
+    client.request(stc(0x09, 43, State.PREPARED), ack(43), ntf(15), ntf(16))
+    client.request(stc(0x0A, 44, State.STOPPED), ack(44), ntf(State.CONFIGURATION))  # STC_reset
+    client.request(time_res(45, 1, 1000), nack(45, 41, ErrorCode.INVALID_SEQUENCE_ID))
+    client.request(time_res(41, 1, 1000), ack(41))
+    assert slave.state == State.CONFIGURATION and slave.configuration is None
+
+
+def test_tunable_parameters_are_checked_and_applied_as_dcplib_does(make_rig):
+    # the rig has no parameters: INVALID_VALUE_REFERENCE, byte for byte DCPLib's example
+    # slave's answer to CFG_tunable_parameter seq 1 (PROTOCOL.md section 3.6); and no
+    # DAT_parameter port: INVALID_NETWORK_INFORMATION. A slave with a tunable parameter
+    # takes its configuration, checks it at STC_prepare and applies DAT_parameter.
+    from hardware.dcp.constants import DataType
+    from hardware.dcp.description import Causality, Variable
+
+    slave, client = make_rig()
+    client.request(register(0), ack(0), ntf(State.CONFIGURATION))
+    client.request(h("28 01 00 01 01 00 00 00 00 00 00 00 00 00 00 00 00"), "b1 01 00 01 02 00 12 20")
+    client.request(network(0x29, 2, 1, client.slave[1]), nack(2, 3, ErrorCode.INVALID_NETWORK_INFORMATION))
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    param_port = probe.getsockname()[1]
+    probe.close()
+    transport = UdpTransport(("127.0.0.1", 0))
+    port = transport.local_address[1]
+    gain = Variable("gain", 9, Causality.PARAMETER, DataType.float64, start=1.0)
+    offset = Variable("offset", 10, Causality.PARAMETER, DataType.float64, start=0.0)
+    base = rig_description("127.0.0.1", port)
+    description = dataclasses.replace(base, variables=base.variables + (gain, offset),
+                                      param_ports=((param_port, param_port),))
+    tuned = RecordingRig(description, transport).start()
+    c2 = Client(port)
+    try:
+        c2.request(register(0), ack(0), ntf(State.CONFIGURATION))
+        c2.request(struct.pack("<BHBHHQB", 0x28, 1, 1, 5, 1, 9, 9), ack(1))   # pos 1 gain first: a gap for now
+        c2.request(network(0x29, 2, 5, param_port), ack(2))
+        c2.request(stc(0x03, 3, State.CONFIGURATION), nack(3, 4, ErrorCode.INCOMPLETE_CONFIG_GAP_TUNABLE_POS))
+        c2.request(struct.pack("<BHBHHQB", 0x28, 4, 1, 5, 0, 10, 8), ack(4))  # pos 0 offset, sent as float32
+        c2.request(struct.pack("<BHBHHQB", 0x28, 5, 1, 5, 2, 3, 2), nack(5, 6, ErrorCode.INVALID_VALUE_REFERENCE))
+        c2.request(stc(0x03, 6, State.CONFIGURATION), ack(6), ntf(2), ntf(3))
+        c2.request(stc(0x04, 7, State.PREPARED), ack(7), ntf(4), ntf(5))
+        c2.sock.sendto(struct.pack("<BHHfd", 0xF1, 0, 5, 2.5, 0.75), ("127.0.0.1", param_port))
+        deadline = time.monotonic() + 1.0
+        while tuned.stats.parameters_received == 0 and time.monotonic() < deadline:
+            time.sleep(0.002)
+        assert (tuned.get("offset"), tuned.get("gain")) == (2.5, 0.75) and tuned.stats.parameters_received == 1
+    finally:
+        tuned.close()
+        c2.close()
+
+
+def test_a_second_run_with_a_start_time_enters_running_then(make_rig):
+    # STC_run in SYNCHRONIZED with start_time: acknowledged at once, the slave ticks on in
+    # SYNCHRONIZED (outputs sent, not driving) and enters RUNNING at the first tick at or
+    # after start_time (Unix seconds: the next whole second + 1, so 1..2 s from now)
+    slave, client = make_rig()
+    seq = configure(client, client.slave[1])
+    client.request(stc(0x03, seq, 1), ack(seq), ntf(2), ntf(3))
+    client.request(stc(0x04, seq + 1, 3), ack(seq + 1), ntf(4), ntf(5))
+    client.request(run(seq + 2, State.CONFIGURED), ack(seq + 2), ntf(9), ntf(10))
+    start = int(time.time()) + 2
+    client.request(run(seq + 3, State.SYNCHRONIZED, start_time=start), ack(seq + 3))
+    assert slave.state == State.SYNCHRONIZED
+    client.dat.clear()
+    got = client.recv_control(timeout=4.0)
+    entered = time.time()
+    assert got == h(ntf(State.RUNNING)) and entered >= start - 0.01  # not before (the clocks agree to ms)
+    assert len(client.dat) > 500  # it ticked in SYNCHRONIZED meanwhile (1 kHz for >= 1 s)
+    assert ("run", start) in slave.calls
+    client.request(stc(0x09, seq + 4, State.RUNNING), ack(seq + 4), ntf(15), ntf(16))

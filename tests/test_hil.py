@@ -246,17 +246,23 @@ def test_the_rig_answers_the_standard_sequence_byte_by_byte(rig_factory):
     # STC_register(seq 0, receiver 1, state ALIVE, uuid, SRT, 1.0): ack, then CONFIGURATION
     register = struct.pack("<BHBB", 0x01, 0, 1, 0) + RIG_UUID.bytes + bytes([1, 1, 0])
     assert send(register) == [ack(0), state(1)]
-    # STC_run (seq 1) in CONFIGURATION is refused: RSP_nack, PDU not allowed in this state (0x1003)
-    run = struct.pack("<BHBBq", 0x06, 1, 1, 1, 0)
-    assert send(run) == [struct.pack("<BHBHH", 0xB1, 1, 1, 2, 0x1003)]
-    # STC_prepare (seq 2) with the wrong state id (ALIVE): INVALID_STATE_ID (0x200D)
-    assert send(struct.pack("<BHBB", 0x03, 2, 1, 0)) == [struct.pack("<BHBHH", 0xB1, 2, 1, 3, 0x200D)]
-    # a wrong sequence id (7 instead of 3): INVALID_SEQUENCE_ID (0x2013), expecting 3
-    assert send(struct.pack("<BHBB", 0x02, 7, 1, 1)) == [struct.pack("<BHBHH", 0xB1, 7, 1, 3, 0x2013)]
-    # INF_state (seq 3): RSP_state_ack with CONFIGURATION
-    assert send(struct.pack("<BHB", 0x80, 3, 1)) == [struct.pack("<BHBB", 0xB2, 3, 1, 1)]
-    # STC_deregister (seq 4, state CONFIGURATION): ack, then ALIVE; --once: the rig exits
-    assert send(struct.pack("<BHBB", 0x02, 4, 1, 1)) == [ack(4), state(0)]
+    # CFG_tunable_parameter (seq 1, param_id 1, pos 0, vr 0, uint8): the rig has no such
+    # parameter: INVALID_VALUE_REFERENCE (0x2012), the very bytes DCPLib's example slave sends
+    tunable = struct.pack("<BHBHHQB", 0x28, 1, 1, 1, 0, 0, 0)
+    assert send(tunable) == [bytes.fromhex("b1 01 00 01 02 00 12 20")]
+    # STC_run (seq 2) in CONFIGURATION is refused: RSP_nack, PDU not allowed in this state (0x1003)
+    run = struct.pack("<BHBBq", 0x06, 2, 1, 1, 0)
+    assert send(run) == [struct.pack("<BHBHH", 0xB1, 2, 1, 3, 0x1003)]
+    # STC_prepare (seq 3) with the wrong state id (ALIVE): INVALID_STATE_ID (0x200D)
+    assert send(struct.pack("<BHBB", 0x03, 3, 1, 0)) == [struct.pack("<BHBHH", 0xB1, 3, 1, 4, 0x200D)]
+    # a wrong sequence id (7 instead of 4): INVALID_SEQUENCE_ID (0x2013), expecting 4
+    assert send(struct.pack("<BHBB", 0x02, 7, 1, 1)) == [struct.pack("<BHBHH", 0xB1, 7, 1, 4, 0x2013)]
+    # STC_do_step (seq 4): NRT only, NOT_SUPPORTED_PDU (0x4005), before the state check
+    assert send(struct.pack("<BHBBI", 0x07, 4, 1, 1, 1)) == [struct.pack("<BHBHH", 0xB1, 4, 1, 5, 0x4005)]
+    # INF_state (seq 5): RSP_state_ack with CONFIGURATION
+    assert send(struct.pack("<BHB", 0x80, 5, 1)) == [struct.pack("<BHBB", 0xB2, 5, 1, 1)]
+    # STC_deregister (seq 6, state CONFIGURATION): ack, then ALIVE; --once: the rig exits
+    assert send(struct.pack("<BHBB", 0x02, 6, 1, 1)) == [ack(6), state(0)]
     assert rig.proc.wait(10) == 0
 
 
