@@ -467,6 +467,10 @@ def test_position_limit_stops_in_the_safe_state(system, rig_factory, tmp_path):
     result = read(out)
     assert np.max(np.abs(result["plant.q"])) <= 0.021
     assert rig.proc.wait(10) == 0 and ends_safe(rig)
+    # a failed run's timing report: printed and beside the output, as meta.json's hardware
+    timing = json.loads(out.with_suffix(".timing.json").read_text())
+    assert "rig timing:" in r.stdout and timing == json.loads(out.with_suffix(".meta.json").read_text())["hardware"]
+    assert timing["samples"] == len(result)  # each recorded sample answered; the one past the limit stopped the run
 
 
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
@@ -481,9 +485,10 @@ def test_signals_during_a_run(system, rig_factory, tmp_path, sig, status):
     while time.monotonic() < deadline and (not partial.exists() or partial.stat().st_size < 150_000):  # ~0.5 s
         time.sleep(0.05)
     p.send_signal(sig)
-    _, err = p.communicate(timeout=30)
+    out_text, err = p.communicate(timeout=30)
     assert p.returncode == status, err
     assert "safe state" in err and "Traceback" not in err
+    assert "rig timing:" in out_text and out.with_suffix(".timing.json").is_file()
     assert 0.2 < read(out)["time"][-1] < 19.0
     assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "interrupted"
     assert rig.proc.wait(10) == 0 and ends_safe(rig)

@@ -145,7 +145,7 @@ class CaptureTransport:
     def _write(self, direction: str, pdu: bytes) -> None:
         now = self._now()
         self._file.write(f"{now - self._t0:.6f}  {direction}  {pdu.hex(' ')}\n")
-        if now - self._flushed >= self._flush_every:
+        if now - self._flushed >= self._flush_every or (pdu and pdu[0] < 0xF0):  # control PDUs at once
             self.flush()
 
     def flush(self) -> None:
