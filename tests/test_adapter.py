@@ -287,3 +287,25 @@ def test_a_rig_needs_a_real_dac_and_encoder():
         make(FakeRig(), dac_bits=0)
     with pytest.raises(UsageError, match="counts_per_rev = 0"):
         make(FakeRig(), counts_per_rev=0)
+
+
+def test_the_master_runs_on_the_rigs_clock_lost_samples_included():
+    # the rig owns the clock: each row's time is its sample number times the step (lost
+    # samples 30-32 and 60 included), the other components are stepped to that time (the
+    # trajectory's q_d is the closed form at the rig's time), and the run ends with the
+    # first sample at or after the stop time
+    from orchestrator.cosim.components import ModelComponent
+    from orchestrator.cosim.master import Connection, Master
+
+    fake = FakeRig(lost_at={30, 31, 32, 60})
+    rig = RigComponent("plant", fake, H)
+    trajectory = ModelComponent("trajectory", "Trajectory")
+    master = Master([trajectory, rig], [Connection.parse("trajectory.q_d -> plant.u")], H)
+    master.initialize(0.0, 0.1, {"trajectory": {"amplitude": 0.05, "frequency": 2.0}})
+    result, stats = master.run(0.0, 0.1, ["trajectory.q_d", "plant.sample"])
+    np.testing.assert_allclose(result["time"], result["plant.sample"] * H, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(result["trajectory.q_d"], 0.05 * np.sin(2 * np.pi * 2.0 * result["time"]),
+                               rtol=0, atol=1e-12)
+    assert list(result["plant.sample"][29:32]) == [29, 33, 34] and len(result) == 101 - 4
+    assert stats.time == result["time"][-1] == pytest.approx(0.1) and stats.steps == len(result) - 1
+    assert [w[2] for w in fake.writes[:3]] == [0, 1, 2]  # each command answers its sample

@@ -193,6 +193,22 @@ SAFE_LJ = ("eWriteNames", ("FIO2", "DAC0"), (0, 2.5))
 
 
 # -- the URL and its options -------------------------------------------------------------------
+def test_the_vendor_backends_import_the_device_interface_not_the_dcp_package():
+    # one module per vendor, each standing on hardware/device.py alone (and the package's own helpers)
+    import ast
+    from pathlib import Path
+
+    package = Path(vendors.__file__).parent
+    modules = sorted(p.name for p in package.glob("*.py"))
+    assert modules == ["__init__.py", "common.py", "labjack.py", "nidaq.py", "pacing.py"]
+    for name in modules:
+        tree = ast.parse((package / name).read_text())
+        imported = [("." * n.level) + (n.module or "") for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+        imported += [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+        hardware = [m for m in imported if m.startswith("..") or m.startswith("hardware")]
+        assert set(hardware) <= {"..device"}, (name, hardware)
+
+
 def test_open_backend_returns_the_vendor_backends_unopened():
     lj = open_backend("labjack://ANY")
     assert isinstance(lj, LabJackBackend) and not lj.owns_clock
