@@ -18,8 +18,8 @@ backend (hardware.backends):
   master, which then runs on the rig's clock (its time is the rig's sample number times
   the step, lost samples included);
 - stale samples: when the newest sample has been older than ``max_sample_age`` for
-  that long, and is not catching up, the run stops (the controller would act on old
-  measurements);
+  ``sample_timeout`` (as long as the host tolerates no sample at all) and is not
+  catching up, the run stops (the controller would act on old measurements);
 - deadline monitoring: a command is on time when the next sample says it was in force
   (``applied_for``); cycle time (sample in -> command out) and lateness (sample arrival
   against the rig's clock) percentiles and a histogram; an overrun policy (warn, hold:
@@ -87,9 +87,9 @@ class RigParams(Params):
     q_limit: float = param(10.0, "rad", "soft position limit: |q - q0| beyond it stops the run (safe state)", gt=0.0)
     q_dot_limit: float = param(5.0, "rad/s", "soft velocity limit: |q_dot| beyond it stops the run", gt=0.0)
     sample_timeout: float = param(0.05, "s", "host watchdog: no sample for this long stops the run", gt=0.0, le=10.0)
-    max_sample_age: float = param(0.005, "s", "stale samples: the newest sample older than this for this long stops "
-                                  "the run (0: never); 5 ms costs the loop 17 degrees of phase at 60 rad/s",
-                                  ge=0.0, le=10.0)
+    max_sample_age: float = param(0.005, "s", "stale samples: the newest sample older than this, for sample_timeout "
+                                  "without catching up, stops the run (0: never); 5 ms costs the loop 17 degrees "
+                                  "of phase at 60 rad/s", ge=0.0, le=10.0)
     overrun: int = param(WARN, "1", "on a missed deadline: 0 warn (count), 1 hold (resynchronise on the newest "
                          "sample), 2 abort (safe state, exit)", ge=0, le=2, integer=True)
     max_misses: int = param(0, "1", "stop the run after this many missed deadlines in a row (0: never)",
@@ -223,7 +223,7 @@ class BallScrewRig(Model):
         self.timing: TimingMonitor | None = None
         self.sample: Sample | None = None
         self._stale_since: int | None = None  # host ns since which the newest sample is older than max_sample_age
-        self._newest = 0.0  # s, the age of the newest sample at the last read
+        self._stale_first = 0.0  # s, the age of the newest sample when the stale episode began
         self._still = (None, 0)  # (count, rig time in ns) since which the count is unchanged under a large command
 
     def open(self, period: float) -> None:
@@ -326,22 +326,23 @@ class BallScrewRig(Model):
 
     def _check_stale(self, s: Sample, age: float) -> None:
         """Stale samples: the newest sample the host has (this one, less one period for
-        each newer one already queued behind it) older than max_sample_age, for that long
-        by the host's clock, without catching up. A host that fell behind has fresh
-        samples queued (its own deadlines are the misses); a rig that was held up sends
-        the samples it owes back to back, each fresher than the one before (a quarter of a
-        period or more: the episode starts again); a lag that grows, or stays, does not."""
+        each newer one already queued behind it) older than max_sample_age, for as long
+        as the host watchdog tolerates no sample at all (sample_timeout), by the host's
+        clock, without catching up. Not stale: a host that fell behind (it
+        has fresh samples queued: its own deadlines are the misses), and a rig that was
+        held up and sends what it owes back to back: each sample is fresher, and once one
+        is half a period fresher than the first of the episode the episode starts again. A lag that grows or stays (a delay can only add lateness, never take it
+        away) does not get fresher, and stops the run."""
         p = self.params
         newest = age - self.backend.pending() * self.timing.period
-        previous, self._newest = self._newest, newest
         self.timing.max_newest_age = max(self.timing.max_newest_age, newest)
         if not p.max_sample_age or newest <= p.max_sample_age:
             self._stale_since = None
             return
-        if self._stale_since is None or newest < previous - 0.25 * self.timing.period:
-            self._stale_since = s.arrival_ns
+        if self._stale_since is None or newest < self._stale_first - 0.5 * self.timing.period:
+            self._stale_since, self._stale_first = s.arrival_ns, newest
         stale_for = (s.arrival_ns - self._stale_since) * 1e-9
-        if stale_for >= p.max_sample_age:
+        if stale_for >= p.sample_timeout:
             raise RigFault(f"stale samples: the rig's newest sample has been older than {p.max_sample_age * 1e3:g} ms "
                            f"for {stale_for * 1e3:.3g} ms (sample {s.sample} arrived {newest * 1e3:.3g} ms after its "
                            "sampling instant); stopped in the safe state; the rig or the link delivers late "

@@ -129,7 +129,11 @@ class DcpBackend(RigBackend):
         return Sample(v["sample"], v["encoder_count"], v["status"], v["rig_time_ns"], v["applied_for"], now)
 
     def pending(self) -> int:
-        return self.master.pending_outputs if self.master is not None else 0
+        """Samples received and not read yet, those still in the socket included."""
+        if self.master is None:
+            return 0
+        self.master.poll()
+        return self.master.pending_outputs
 
     def write(self, dac_code: int, enable: bool, for_sample: int) -> None:
         try:

@@ -205,11 +205,12 @@ def test_a_frozen_encoder_under_a_large_command_stops_the_run():
 
 def test_samples_that_keep_getting_older_stop_the_run():
     # from sample 100 every sample leaves the rig 3 ms later than the one before (the
-    # virtual rig's lag fault): older than 5 ms from sample 101 (6 ms), for more than 5 ms
-    # by the host's clock at sample 103 (arrivals 4 ms apart: 8 ms)
+    # virtual rig's lag fault): older than 5 ms from sample 101 (6 ms, arriving at 107 ms),
+    # for the 50 ms of sample_timeout by the host's clock at sample 114 (arrivals 4 ms apart:
+    # at 159 ms, 45 ms old)
     lag = FakeRig(arrival_delay=lambda k: max(0, k - 99) * 3e6)
-    with pytest.raises(RigFault, match=r"stale samples: the rig's newest sample has been older than 5 ms for 8 ms "
-                                       r"\(sample 103 arrived 12 ms after"):
+    with pytest.raises(RigFault, match=r"stale samples: the rig's newest sample has been older than 5 ms for 52 ms "
+                                       r"\(sample 114 arrived 45 ms after"):
         drive(make(lag), 300)
     drive(make(FakeRig(arrival_delay=lambda k: max(0, k - 99) * 3e6), max_sample_age=0.0), 300)  # 0: off
     # a constant delay above the bound is stale too; below it, it is not (the deadline check's business)

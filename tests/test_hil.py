@@ -330,8 +330,8 @@ def test_stale_samples_stop_the_run_in_the_safe_state(system, rig_factory, tmp_p
     # controller would act on ever older measurements (without the check the loop went
     # unstable and only the velocity limit stopped it, 2 s later, with |q - q_d| 2.8 rad).
     # The newest sample is older than 5 ms from the second sample after the fault and the
-    # run stops 5 ms later by the host's clock: before the tracking error grows (bound:
-    # 0.01 rad, the issue's; R1's own error is about 1e-4 rad)
+    # run stops 50 ms later by the host's clock (sample_timeout), before the tracking error
+    # grows (bound: 0.01 rad, the issue's; R1's own error is about 1e-4 rad)
     rig = rig_factory("--fault", "lag=3ms@1")
     out = tmp_path / "stale.csv"
     r = hil(system, rig.url, out, "--stop-time", 3)
@@ -394,6 +394,7 @@ def test_rig_killed_mid_run(system, rig_factory, tmp_path):
     result = read(out)  # the log up to the fault, readable
     assert 0.9 <= result["time"][-1] <= 1.2
     assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "failed"
+    assert json.loads(out.with_suffix(".timing.json").read_text())["samples"] >= 900  # the report of the way out
     assert rig.proc.wait(10) == 17
     # the rig itself recorded up to its death (it could not do more: a crash)
     assert 0.9 <= rig.records()["time"][-1] <= 1.1
