@@ -400,6 +400,19 @@ def test_rig_killed_mid_run(system, rig_factory, tmp_path):
     assert 0.9 <= rig.records()["time"][-1] <= 1.1
 
 
+def test_a_rig_that_falls_silent_gets_the_safe_command(system, rig_factory, tmp_path):
+    # from 1 s the rig sends nothing (the link is lost one way, the rig still listens): the
+    # host's watchdog (50 ms without a sample) stops the run; the safe command still
+    # reaches the rig, which is left at 0 V with the amplifier off
+    rig = rig_factory("--fault", "silent@1")
+    out = tmp_path / "silent.csv"
+    r = hil(system, rig.url, out, "--stop-time", 3)
+    assert r.returncode == 1
+    one_line(r.stderr, "stopped answering")
+    assert 0.9 <= read(out)["time"][-1] <= 1.1  # the last sample the rig sent, on its clock
+    assert rig.proc.wait(10) == 0 and ends_safe(rig)
+
+
 def test_replies_later_than_the_deadline(system, rig_factory, tmp_path):
     # from 1 s every sample comes 2 ms late: every command misses its deadline; the run
     # stops after 100 in a row, 0.1 s later (the machine's own jitter does not: with the
