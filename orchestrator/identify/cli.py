@@ -12,6 +12,7 @@ The lead wires them into ``orchestrator.cli`` as
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 
 from orchestrator.cosim.system import overrides_from
@@ -47,16 +48,19 @@ def main_identify(args: argparse.Namespace) -> int:
     system's plant parameter sets describe its actuator and encoder); the rig is left in
     its safe state on every way out."""
     overrides = overrides_from(args.set)
-    rig = None
+    rig, realtime = None, contextlib.nullcontext()
     if args.rig is not None:
         from hardware.adapter import RigComponent
         from hardware.backends import open_backend
+        from hardware.realtime import RealTime
 
         backend = open_backend(args.rig)
         rig = RigComponent("plant", backend, backend.period)
+        realtime = RealTime()  # as cosim hil: a host at normal priority falls behind the rig's clock under load
     try:
-        result = identify(args.system, parameter_sets=args.parameter_set or [], overrides=overrides,
-                          backend=args.backend, out=args.out, seed=args.seed, plant=rig)
+        with realtime:
+            result = identify(args.system, parameter_sets=args.parameter_set or [], overrides=overrides,
+                              backend=args.backend, out=args.out, seed=args.seed, plant=rig)
     finally:
         if rig is not None:
             rig.close()
