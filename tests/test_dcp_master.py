@@ -90,6 +90,9 @@ def exchange(master: DcpMaster, n: int, start: int = 0) -> list[tuple[int, dict]
 
 
 def drain(master: DcpMaster) -> None:
+    """Forget the samples received so far, those still in the socket included (on a busy
+    machine a slave's last samples before it closed may wait there)."""
+    master.poll()
     while master.pending_outputs:
         master.receive_outputs()
 
@@ -240,7 +243,9 @@ def test_serial_link_over_a_pty_with_corruption():
     os.close(slave_fd)
     master_link = SerialTransport(master_fd)
     rig = rig_description("127.0.0.1", 9)    # the address is unused on a serial link
-    slave = EchoRig(rig, slave_link, watchdog_steps=50).start()
+    # the watchdog is on, but 0.5 s: the framing is under test, not this process's
+    # scheduling (held up 50 ms at a time with the suite's other worker and other jobs busy)
+    slave = EchoRig(rig, slave_link, watchdog_steps=500).start()
     master = DcpMaster(None, None, rig, transport=master_link)
     try:
         master.start_up()

@@ -31,20 +31,16 @@ the STC_register id.
 """
 from __future__ import annotations
 
-import dataclasses
 import logging
-import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Protocol
 
-from .constants import (CAST_ALLOWED, DATA_TYPE_SIZE, DCP_MAJOR_VERSION, DCP_MINOR_VERSION,
-                        FLOAT_TYPES, REQUEST_TYPE_IDS, STC_TYPE_IDS, DataType, ErrorCode,
-                        OpMode, PduType, Scope, State, TransportProtocol, enum_name)
-from .description import Causality, SlaveDescription
+from .checks import PendingConfig, RequestChecks, by_position
+from .constants import (DATA_TYPE_SIZE, FLOAT_TYPES, REQUEST_TYPE_IDS, STC_TYPE_IDS, ErrorCode, OpMode, PduType,
+                        Scope, State, TransportProtocol, enum_name)
+from .description import SlaveDescription
 from .errors import DcpDecodeError
-from .pdu import (CfgInput, CfgOutput, CfgParameter, CfgParamNetworkInformation,
-                  CfgSourceNetworkInformation, CfgSteps, CfgTimeRes, CfgTunableParameter,
-                  DatInputOutput, NtfStateChanged, Payload, Pdu, RspAck, RspErrorAck, RspNack,
+from .pdu import (CfgParameter, DatInputOutput, NtfStateChanged, Payload, Pdu, RspAck, RspErrorAck, RspNack,
                   RspStateAck, StcRegister, StcRun, decode, request_header)
 
 log = logging.getLogger(__name__)
@@ -182,33 +178,6 @@ class LinkLost(Exception):
     """A send failed: the slave has already gone to its safe state (ERROR_RESOLVED)."""
 
 
-class _Config:
-    """The configuration being received in CONFIGURATION (positions may have gaps)."""
-
-    def __init__(self, description: SlaveDescription) -> None:
-        self.input_pos: dict[int, dict[int, tuple[int, DataType]]] = {}
-        self.output_pos: dict[int, dict[int, int]] = {}
-        self.param_pos: dict[int, dict[int, tuple[int, DataType]]] = {}
-        self.steps: dict[int, int] = {}
-        self.scopes: dict[int, Scope] = {}
-        self.sources: dict[int, tuple[str, int]] = {}
-        self.targets: dict[int, tuple[str, int]] = {}
-        self.param_sources: dict[int, tuple[str, int]] = {}
-        # DCPLib (constructor and clearConfig): a fixed resolution of the .dcpx applies
-        # until CFG_time_res sets another one (which it then must equal)
-        fixed = next((r for r in description.time_resolutions if r.fixed), None)
-        self.time_res: tuple[int, int] | None = (fixed.numerator, fixed.denominator) if fixed else None
-        self.time_res_fixed = fixed is not None
-
-
-def _positions(by_pos: Mapping[int, object]) -> list:
-    return [by_pos[p] for p in sorted(by_pos)]
-
-
-def _no_gaps(by_id: Mapping[int, Mapping[int, object]]) -> bool:
-    return all(sorted(positions) == list(range(len(positions))) for positions in by_id.values())
-
-
 class SlaveProtocol:
     """One DCP slave's protocol state machine (see the module docstring).
 
@@ -269,7 +238,8 @@ class SlaveProtocol:
         self.tick = 0
         self.tick_deadline_ns = 0
         self.watchdog_tripped = False
-        self._cfg = _Config(description)
+        self.checks = RequestChecks(description, link)
+        self._cfg = PendingConfig(description)
         self._master_address = None
         self._register_seq = 0
         self._last_seq = 0
@@ -399,113 +369,9 @@ class SlaveProtocol:
             if self._master_address is not None or self.link is None:
                 self.send(NtfStateChanged(self.dcp_id, state).encode(), self._master_address)
 
-    # --- the checks of step 9 ------------------------------------------------------------
     def _check(self, pdu: Pdu) -> ErrorCode:
-        check = _CHECKS.get(pdu.type_id)
-        return check(self, pdu) if check is not None else ErrorCode.NONE
-
-    def _check_register(self, pdu: StcRegister) -> ErrorCode:
-        d = self.description
-        if pdu.slave_uuid != d.uuid:
-            return ErrorCode.INVALID_UUID
-        if pdu.op_mode not in d.op_modes or pdu.op_mode != OpMode.SRT:
-            return ErrorCode.INVALID_OP_MODE
-        if pdu.major_version != DCP_MAJOR_VERSION:
-            return ErrorCode.INVALID_MAJOR_VERSION
-        if pdu.minor_version != DCP_MINOR_VERSION:
-            return ErrorCode.INVALID_MINOR_VERSION
-        return ErrorCode.NONE
-
-    def _check_run(self, pdu: StcRun) -> ErrorCode:
-        if 0 < pdu.start_time < int(time.time()):
-            return ErrorCode.INVALID_START_TIME
-        return ErrorCode.NONE
-
-    def _check_time_res(self, pdu: CfgTimeRes) -> ErrorCode:
-        cfg = self._cfg
-        if cfg.time_res_fixed and cfg.time_res is not None and (
-                cfg.time_res[0] * pdu.denominator != pdu.numerator * cfg.time_res[1]):
-            return ErrorCode.INVALID_TIME_RESOLUTION
-        if not self.description.supports_time_resolution(pdu.numerator, pdu.denominator):
-            return ErrorCode.INVALID_TIME_RESOLUTION
-        return ErrorCode.NONE
-
-    def _check_steps(self, pdu: CfgSteps) -> ErrorCode:
-        if pdu.steps < 1:
-            return ErrorCode.INVALID_STEPS
-        for vr in self._cfg.output_pos.get(pdu.data_id, {}).values():
-            if not self._steps_supported(vr, pdu.steps):
-                return ErrorCode.INVALID_STEPS
-        return ErrorCode.NONE
-
-    def _check_input(self, pdu: CfgInput) -> ErrorCode:
-        return self._check_variable(pdu.target_vr, Causality.INPUT, pdu.source_data_type)
-
-    def _check_parameter(self, pdu: CfgParameter | CfgTunableParameter) -> ErrorCode:
-        return self._check_variable(pdu.parameter_vr, Causality.PARAMETER, pdu.source_data_type)
-
-    def _check_variable(self, vr: int, causality: Causality, source: DataType) -> ErrorCode:
-        var = self._vars.get(vr)
-        if var is None or var.causality is not causality:
-            return ErrorCode.INVALID_VALUE_REFERENCE
-        if source not in CAST_ALLOWED[var.data_type] or source not in DATA_TYPE_SIZE:
-            return ErrorCode.INVALID_SOURCE_DATA_TYPE
-        return ErrorCode.NONE
-
-    def _check_output(self, pdu: CfgOutput) -> ErrorCode:
-        var = self._vars.get(pdu.source_vr)
-        if var is None or var.causality is not Causality.OUTPUT:
-            return ErrorCode.INVALID_VALUE_REFERENCE
-        steps = self._cfg.steps.get(pdu.data_id)
-        if steps is not None and not self._steps_supported(pdu.source_vr, steps):
-            return ErrorCode.INVALID_STEPS
-        return ErrorCode.NONE
-
-    def _check_network(self, pdu) -> ErrorCode:
-        """CFG_source/target/param_network_information: the transport, then the port."""
-        if pdu.transport_protocol != TransportProtocol.UDP_IPv4:
-            return ErrorCode.INVALID_TRANSPORT_PROTOCOL
-        if self.link is not TransportProtocol.UDP_IPv4:
-            return ErrorCode.NONE  # a point-to-point link: no address to act on
-        d = self.description
-        if isinstance(pdu, CfgSourceNetworkInformation) and not d.accepts_dat_port(pdu.port):
-            return ErrorCode.INVALID_NETWORK_INFORMATION
-        if isinstance(pdu, CfgParamNetworkInformation) and not d.accepts_param_port(pdu.port):
-            return ErrorCode.INVALID_NETWORK_INFORMATION
-        if pdu.type_id == PduType.CFG_target_network_information and pdu.port == 0:
-            return ErrorCode.INVALID_NETWORK_INFORMATION  # our extension: DCPLib does not check
-        return ErrorCode.NONE
-
-    def _steps_supported(self, vr: int, steps: int) -> bool:
-        # outputs are written with fixedSteps="true": only defaultSteps is allowed
-        return steps == self._vars[vr].default_steps
-
-    def _check_complete(self, pdu: Pdu | None = None) -> ErrorCode:
-        """STC_prepare: is the configuration complete? (DCPLib's order of checks)"""
-        cfg = self._cfg
-        for by_id, error in ((cfg.input_pos, ErrorCode.INCOMPLETE_CONFIG_GAP_INPUT_POS),
-                             (cfg.output_pos, ErrorCode.INCOMPLETE_CONFIG_GAP_OUTPUT_POS),
-                             (cfg.param_pos, ErrorCode.INCOMPLETE_CONFIG_GAP_TUNABLE_POS)):
-            if not _no_gaps(by_id):
-                return error
-        if self.link is not None:  # addresses matter only on a network
-            for ids, where, error in ((cfg.input_pos, cfg.sources, ErrorCode.INCOMPLETE_CONFIG_NW_INFO_INPUT),
-                                      (cfg.output_pos, cfg.targets, ErrorCode.INCOMPLETE_CONFIG_NW_INFO_OUTPUT),
-                                      (cfg.param_pos, cfg.param_sources,
-                                       ErrorCode.INCOMPLETE_CONFIG_NW_INFO_TUNABLE)):
-                if any(data_id not in where for data_id in ids):
-                    return error
-        if any(data_id not in cfg.steps for data_id in cfg.output_pos):
-            return ErrorCode.INCOMPLETE_CONFIG_STEPS
-        if cfg.time_res is None:
-            return ErrorCode.INCOMPLETE_CONFIG_TIME_RESOLUTION
-        if any(data_id not in cfg.scopes for data_id in (*cfg.input_pos, *cfg.output_pos)):
-            return ErrorCode.INCOMPLETE_CONFIG_SCOPE
-        limit = self.description.max_pdu_size
-        for positions in cfg.output_pos.values():
-            if 5 + sum(DATA_TYPE_SIZE[self._vars[vr].data_type] for vr in positions.values()) > limit:
-                return ErrorCode.NOT_SUPPORTED_PDU_SIZE
-        return ErrorCode.NONE
+        """Step 9, the PDU's own checks (:mod:`.checks`), on the configuration so far."""
+        return self.checks.check(pdu, self._cfg)
 
     # --- actions (after RSP_ack) -------------------------------------------------------
     def _apply(self, pdu: Pdu, peer) -> None:
@@ -630,10 +496,10 @@ class SlaveProtocol:
 
     def _prepare(self) -> None:
         cfg = self._cfg
-        inputs = {data_id: Payload(_positions(by_pos)) for data_id, by_pos in cfg.input_pos.items()}
-        outputs = {data_id: self.description.payload(_positions(by_pos))
+        inputs = {data_id: Payload(by_position(by_pos)) for data_id, by_pos in cfg.input_pos.items()}
+        outputs = {data_id: self.description.payload(by_position(by_pos))
                    for data_id, by_pos in cfg.output_pos.items()}
-        parameters = {param_id: Payload(_positions(by_pos)) for param_id, by_pos in cfg.param_pos.items()}
+        parameters = {param_id: Payload(by_position(by_pos)) for param_id, by_pos in cfg.param_pos.items()}
         self._max_missed = {}
         for data_id, positions in cfg.input_pos.items():
             limits = [self._vars[vr].max_consec_missed_pdus for vr, _ in positions.values()
@@ -646,7 +512,7 @@ class SlaveProtocol:
             parameters=parameters, parameter_sources=dict(cfg.param_sources))
 
     def _clear_config(self) -> None:
-        self._cfg = _Config(self.description)
+        self._cfg = PendingConfig(self.description)
         self.configuration = None
         self._dat_in_seq.clear()
         self._dat_out_seq.clear()
@@ -797,21 +663,6 @@ class SlaveProtocol:
         except Exception:
             log.critical("DCP slave %s: safe_state() failed (%s)", self.name, reason, exc_info=True)
 
-
-_CHECKS = {
-    PduType.STC_register: SlaveProtocol._check_register,
-    PduType.STC_prepare: SlaveProtocol._check_complete,
-    PduType.STC_run: SlaveProtocol._check_run,
-    PduType.CFG_time_res: SlaveProtocol._check_time_res,
-    PduType.CFG_steps: SlaveProtocol._check_steps,
-    PduType.CFG_input: SlaveProtocol._check_input,
-    PduType.CFG_output: SlaveProtocol._check_output,
-    PduType.CFG_source_network_information: SlaveProtocol._check_network,
-    PduType.CFG_target_network_information: SlaveProtocol._check_network,
-    PduType.CFG_param_network_information: SlaveProtocol._check_network,
-    PduType.CFG_parameter: SlaveProtocol._check_parameter,
-    PduType.CFG_tunable_parameter: SlaveProtocol._check_parameter,
-}
 
 _ACTIONS = {
     PduType.STC_register: SlaveProtocol._do_register,
