@@ -3,9 +3,9 @@
 Three parts, as DCPLib splits its slave (AbstractDcpManagerSlave, the timing threads of
 DcpManagerSlave, the driver):
 
-- :class:`.protocol.SlaveProtocol`: the state, the checks, the configuration and the
-  (state, PDU) -> next states table, with no socket (its module docstring lists the
-  checks in their order);
+- :class:`.protocol.SlaveProtocol`: the state, the configuration and the (state, PDU)
+  -> next states table, with no socket (its module docstring lists the checks in their
+  order; each request's own checks are :mod:`.checks`);
 - :class:`.clock.TickClock`: the sample clock, tick k due at t0 + k * period;
 - :class:`DcpSlave` (here): the serving loop over a transport (a selector with a
   microsecond timeout, epoll's is milliseconds), the data sockets the configuration asks
