@@ -5,9 +5,9 @@ The protocol note a firmware author implements from is hardware/PROTOCOL.md.
 Modules: constants (ids and codes), pdu (encode/decode, DAT payload layout),
 description (.dcpx), transport (UDP), serial_link (COBS + CRC-16 framing on a tty/pty),
 protocol (the slave's state machine, no socket), checks (its checks of each request),
-clock (the slave's tick
-clock), slave (the serving loop and the hooks of a slave), master (a master for one
-slave), errors (the exceptions). Nothing here knows the ball-screw rig (hardware/rig.py).
+clock (the slave's tick clock), slave (the serving loop and the hooks of a slave),
+master (a master for one slave), errors (the exceptions). Nothing here knows the
+ball-screw rig (hardware/rig.py).
 """
 from .clock import TickClock
 from .constants import DataType, ErrorCode, OpMode, PduType, Scope, State, TransportProtocol
