@@ -1,8 +1,8 @@
 """The hardware-in-the-loop adapter: a real rig in the plant's place.
 
-:class:`BallScrewRig` implements the model contract (fmus.models.contract) with the
-plant's interface, taken from the plant model's declarations (its input ``u``; of its
-outputs those a rig measures, ``q``, ``q_dot``, ``u_applied``) plus what the rig reports,
+:class:`BallScrewRig` implements the model contract (fmus.models.contract) and offers the
+plant's interface (:data:`fmus.models.plant.PLANT_INTERFACE`, declared once beside the
+plant model: input ``u``; outputs ``q``, ``q_dot``, ``u_applied``) plus what the rig reports,
 so a system swaps the plant FMU for the rig by configuration and the master steps the
 controller and estimator FMUs around it as before. What it does, once, for every
 backend (hardware.backends):
@@ -51,7 +51,7 @@ from fmus.models.contract import Model, Output
 from fmus.models.instance import ModelInstance
 from fmus.models.paper import inertia
 from fmus.models.params import Params, group, param
-from fmus.models.plant import BallScrewPlant
+from fmus.models.plant import PLANT_INTERFACE
 from fmus.models.sensors import Actuator, ActuatorParams, CounterUnwrapper, EncoderParams
 from fmus.models.velocity import VelocityObserver, VelocityObserverParams
 from orchestrator.cosim.components import ModelComponent
@@ -66,8 +66,8 @@ __all__ = ["RigParams", "BallScrewRig", "RigComponent", "TimingMonitor", "OVERRU
 WARN, HOLD, ABORT = 0, 1, 2
 OVERRUN_POLICIES = {"warn": WARN, "hold": HOLD, "abort": ABORT}
 HISTOGRAM_EDGES_MS = (0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0)
-#: of the plant model's outputs, what a rig measures (the rest only a simulation knows)
-MEASURED = ("q", "q_dot", "u_applied")
+#: the plant's outputs a rig measures: its interface (the rest only a simulation knows)
+MEASURED = PLANT_INTERFACE.output_names
 #: how fast the rig's clock may drift from the host's before its samples look later
 #: and later: 1e-3 s/s (1000 ppm), ten times a poor crystal's tolerance
 CLOCK_DRIFT = 1e-3
@@ -179,19 +179,15 @@ def format_timing(r: dict) -> str:
             f"{r['skipped']} skipped")
 
 
-def _plant_outputs(*names: str) -> tuple:
-    by_name = {v.name: v for v in BallScrewPlant.outputs}
-    return tuple(by_name[n] for n in names)
-
-
 class BallScrewRig(Model):
     """The rig behind the plant's interface (construct with :meth:`factory`)."""
 
     identifier = "BallScrewRig"
     description = "A real (or virtual) ball-screw rig in the plant's place: DAC out, encoder in"
     Params = RigParams
-    inputs = BallScrewPlant.inputs
-    outputs = _plant_outputs(*MEASURED) + (
+    interface = PLANT_INTERFACE
+    inputs = PLANT_INTERFACE.inputs
+    outputs = PLANT_INTERFACE.outputs + (
         Output("status", "1", "the rig's status bits (1 watchdog, 2 limit, 4 amplifier on, 8 fault)"),
         Output("sample", "1", "the rig's sample counter"),
         Output("rig_time", "s", "the rig's clock at the sample"),

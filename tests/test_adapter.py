@@ -275,12 +275,15 @@ def test_outputs_read_do_no_io_and_change_nothing():
 
 
 def test_the_interface_is_the_plant_models():
-    # input u and the measured outputs come from BallScrewPlant's declarations, unchanged
+    # the rig offers the plant's interface with its very declarations (input u, outputs
+    # q, q_dot, u_applied), as the plant model does
+    from fmus.models.plant import PLANT_INTERFACE
     from hardware.adapter import MEASURED, BallScrewRig
 
     plant = {v.name: v for v in BallScrewPlant.outputs}
-    assert BallScrewRig.inputs == BallScrewPlant.inputs
-    assert BallScrewRig.outputs[:len(MEASURED)] == tuple(plant[n] for n in MEASURED)
+    assert BallScrewRig.interface is BallScrewPlant.interface is PLANT_INTERFACE
+    assert BallScrewRig.inputs == BallScrewPlant.inputs == PLANT_INTERFACE.inputs
+    assert BallScrewRig.outputs[:len(MEASURED)] == tuple(plant[n] for n in MEASURED) == PLANT_INTERFACE.outputs
 
 
 def test_a_rig_needs_a_real_dac_and_encoder():
