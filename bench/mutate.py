@@ -47,7 +47,7 @@ TESTS = [
     "tests/test_estimator.py", "tests/test_projection.py", "tests/test_rnn_dekf.py", "tests/test_velocity.py",
     "tests/test_trajectory.py", "tests/test_params.py", "tests/test_dependencies.py", "tests/test_master.py",
     "tests/test_adapter.py",
-    # the one vendor test that drives the adapter (the others test hardware/vendors.py, some in real time)
+    # the one vendor test that drives the adapter (the others test the hardware/vendors package, some in real time)
     "tests/test_vendors.py::test_labjack_read_error_through_the_adapter_ends_in_the_safe_state",
     "tests/test_mutants_models.py",
 ]
