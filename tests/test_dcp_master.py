@@ -10,7 +10,7 @@ import uuid
 import pytest
 
 from hardware.dcp.constants import ErrorCode, State
-from hardware.dcp.description import RigStatus, rig_description
+from hardware.rig import RigStatus, rig_description
 from hardware.dcp.errors import DcpError, DcpSlaveFault, DcpTimeout
 from hardware.dcp.master import DcpMaster
 from hardware.dcp.pdu import CfgTimeRes, StcRegister
@@ -90,7 +90,8 @@ def exchange(master: DcpMaster, n: int, start: int = 0) -> list[tuple[int, dict]
 
 
 def drain(master: DcpMaster) -> None:
-    """Read every sample that has arrived: queued in the master, or still in its socket."""
+    """Forget the samples received so far, those still in the socket included (on a busy
+    machine a slave's last samples before it closed may wait there)."""
     master.poll()
     while master.pending_outputs:
         master.receive_outputs()

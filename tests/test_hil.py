@@ -3,7 +3,12 @@
 
 Every process runs with a timeout (no test can hang); every fault test checks the exit
 status, the one-line message, that the log up to the fault is readable, and, where the
-rig survives, that the rig's own log ends with the safe command (0 V, amplifier off).
+rig survives, the safe state on every way out, where it matters: the last commands on the
+wire (the rig's capture of what it received: dac_code 0, enable 0) and the rig's own
+record of the state it was left in (0 V, no torque, the amplifier-enabled bit off).
+
+Bounds are physical (an error in rad, a time on the rig's clock), not scheduling luck:
+the machine is shared and CI runs the suite on both cores; each bound says why.
 """
 from __future__ import annotations
 
@@ -33,10 +38,11 @@ class Rig:
 
     def __init__(self, tmp: Path, *args: str, listen: str | None = None):
         self.log = tmp / f"rig_{next(_RIGS)}.csv"
+        self.capture = self.log.with_suffix(".wire.txt")
         self.listen = listen or "udp://127.0.0.1:0"
         self.proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "rig", "--listen", self.listen,
-                                      "--log", str(self.log), "--once", *args], env=ENV, cwd=ROOT,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                      "--log", str(self.log), "--capture", str(self.capture), "--once", *args],
+                                     env=ENV, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         line = self._readline(30)
         assert "listening on" in line, line + self.proc.stderr.read()
         self.url = line.split("listening on ", 1)[1].split(" (")[0]
@@ -59,6 +65,18 @@ class Rig:
         from fmpy.util import read_csv
 
         return read_csv(str(self.log))
+
+    def commands(self) -> list[tuple[float, int, int, int]]:
+        """Every DAT_input_output the rig received, from its capture: (s, dac_code, enable,
+        command_for), decoded here by hand (type u8, seq u16, data_id u16, i32, u8, u32)."""
+        out = []
+        for line in self.capture.read_text().splitlines():
+            t, direction, data = line.split("  ", 2)
+            pdu = bytes.fromhex(data)
+            if direction == "M->S" and pdu[0] == 0xF0 and len(pdu) == 14:
+                _, _, data_id, code, enable, command_for = struct.unpack("<BHHiBI", pdu)
+                out.append((float(t), code, enable, command_for))
+        return out
 
 
 @pytest.fixture
@@ -92,17 +110,20 @@ def measured_rms(result, t0: float) -> float:
     return float(np.sqrt(np.mean(e * e)))
 
 
-def ends_safe(rig: Rig, master_command: bool = True) -> bool:
-    """The rig's own record: the last command the master put in force (the last row of a
-    tick, sent = 1) was 0 V with the amplifier off, and the rig's own safe state (its last
-    row) too. The first half is the master's safe command: the rig goes safe on STC_stop by
-    itself, so its last row alone would pass whatever the master sent. ``master_command=False``
-    for a rig that runs behind its clock (the delay fault): a command takes effect at the rig
-    time of its arrival, which its ticks reach only after the stop."""
+def ends_safe(rig: Rig) -> bool:
+    """The safe state where it matters: the last commands that reached the rig (its capture
+    of the wire) were 0 V with the amplifier off, and its own record says it was left so:
+    the last command in force 0 V and disabled, no torque, and the status of the state it
+    is in (the amplifier-enabled bit, 4, off). The wire is what shows the master's safe
+    command: the rig goes safe on STC_stop by itself, so its record alone would pass
+    whatever the master sent, and a rig that runs behind its clock (the delay fault) puts a
+    command in force only after the stop."""
     rows = rig.records()
-    ticks = rows[rows["sent"] == 1]
-    master_safe = ticks["dac_code"][-1] == 0 and ticks["enable"][-1] == 0 or not master_command
-    return bool(master_safe and rows["dac_code"][-1] == 0 and rows["enable"][-1] == 0 and rows["torque"][-1] == 0.0)
+    last = rig.commands()[-3:]  # the safe command goes out three times on every way out
+    on_the_wire = len(last) == 3 and all(code == 0 and enable == 0 for _, code, enable, _ in last)
+    recorded = rows["dac_code"][-1] == 0 and rows["enable"][-1] == 0 and rows["torque"][-1] == 0.0 \
+        and int(rows["status"][-1]) & 4 == 0 and rows["sent"][-1] == 0
+    return on_the_wire and recorded
 
 
 def one_line(stderr: str, must: str) -> None:
@@ -112,7 +133,8 @@ def one_line(stderr: str, must: str) -> None:
 
 # -- the closed loop on the rig --------------------------------------------------------------
 def test_hil_over_udp_tracks_like_the_simulation(system, rig_factory, tmp_path):
-    # 10 s at 1 kHz on loopback; the measured tracking error over [5, 10] s against the
+    # 10 s at 1 kHz on loopback with the default policies (the stale-sample check on): not
+    # stopped on the loaded machine; the measured tracking error over [5, 10] s against the
     # simulated run of the same scenario (S1, R1, ABFO, in process): within 2x (measured 1.0x)
     from orchestrator.study.runner import run_closed_loop
 
@@ -172,7 +194,14 @@ def test_the_rig_describes_itself():
 @pytest.mark.parametrize("args, message", [
     (["hil", "SYSTEM", "--rig", "tcp://x:1"], "unknown kind of rig"),
     (["hil", "SYSTEM", "--rig", "udp://127.0.0.1:99999"], "port in 1..65535"),
+    (["hil", "SYSTEM", "--rig", "udp://256.1.1.1:9999"], "256.1.1.1 is not an IPv4 address"),
+    (["hil", "SYSTEM", "--rig", "udp://nohost.invalid:9999"], "'nohost.invalid' does not resolve"),  # RFC 6761
+    (["hil", "SYSTEM", "--rig", "udp://127.0.0.1:9999?baud=1"], "udp:// takes no options"),
     (["hil", "SYSTEM", "--rig", "serial:///dev/nonexistent-tty"], "cannot open"),
+    (["hil", "SYSTEM", "--rig", "serial:///dev/null?baud=abc"], "baud='abc' is not a baud rate"),
+    (["hil", "SYSTEM", "--rig", "labjack://ANY?watchdog=-1"], "watchdog='-1'"),
+    (["hil", "SYSTEM", "--rig", "udp://127.0.0.1:9999", "--set", "controller.mode=3"], "oracle row"),
+    (["rig", "--fault", "lag"], "lag takes a time"),
     (["rig", "--fault", "explode"], "unknown fault"),
     (["rig", "--fault", "drop=2"], "[0, 1]"),
     (["rig", "--set", "plant.J=-1"], "J = -1"),
@@ -201,7 +230,7 @@ def test_hil_over_a_serial_link(system, rig_factory, tmp_path):
 
 # -- conformance: raw PDUs to the real rig process ----------------------------------------------
 def test_the_rig_answers_the_standard_sequence_byte_by_byte(rig_factory):
-    from hardware.dcp.description import RIG_UUID
+    from hardware.rig import RIG_UUID
 
     rig = rig_factory()
     host, port = rig.url[len("udp://"):].rsplit(":", 1)
@@ -226,21 +255,145 @@ def test_the_rig_answers_the_standard_sequence_byte_by_byte(rig_factory):
     # STC_register(seq 0, receiver 1, state ALIVE, uuid, SRT, 1.0): ack, then CONFIGURATION
     register = struct.pack("<BHBB", 0x01, 0, 1, 0) + RIG_UUID.bytes + bytes([1, 1, 0])
     assert send(register) == [ack(0), state(1)]
-    # STC_run (seq 1) in CONFIGURATION is refused: RSP_nack, PDU not allowed in this state (0x1003)
-    run = struct.pack("<BHBBq", 0x06, 1, 1, 1, 0)
-    assert send(run) == [struct.pack("<BHBHH", 0xB1, 1, 1, 2, 0x1003)]
-    # STC_prepare (seq 2) with the wrong state id (ALIVE): INVALID_STATE_ID (0x200D)
-    assert send(struct.pack("<BHBB", 0x03, 2, 1, 0)) == [struct.pack("<BHBHH", 0xB1, 2, 1, 3, 0x200D)]
-    # a wrong sequence id (7 instead of 3): INVALID_SEQUENCE_ID (0x2013), expecting 3
-    assert send(struct.pack("<BHBB", 0x02, 7, 1, 1)) == [struct.pack("<BHBHH", 0xB1, 7, 1, 3, 0x2013)]
-    # INF_state (seq 3): RSP_state_ack with CONFIGURATION
-    assert send(struct.pack("<BHB", 0x80, 3, 1)) == [struct.pack("<BHBB", 0xB2, 3, 1, 1)]
-    # STC_deregister (seq 4, state CONFIGURATION): ack, then ALIVE; --once: the rig exits
-    assert send(struct.pack("<BHBB", 0x02, 4, 1, 1)) == [ack(4), state(0)]
+    # CFG_tunable_parameter (seq 1, param_id 1, pos 0, vr 0, uint8): the rig has no such
+    # parameter: INVALID_VALUE_REFERENCE (0x2012), the very bytes DCPLib's example slave sends
+    tunable = struct.pack("<BHBHHQB", 0x28, 1, 1, 1, 0, 0, 0)
+    assert send(tunable) == [bytes.fromhex("b1 01 00 01 02 00 12 20")]
+    # STC_run (seq 2) in CONFIGURATION is refused: RSP_nack, PDU not allowed in this state (0x1003)
+    run = struct.pack("<BHBBq", 0x06, 2, 1, 1, 0)
+    assert send(run) == [struct.pack("<BHBHH", 0xB1, 2, 1, 3, 0x1003)]
+    # STC_prepare (seq 3) with the wrong state id (ALIVE): INVALID_STATE_ID (0x200D)
+    assert send(struct.pack("<BHBB", 0x03, 3, 1, 0)) == [struct.pack("<BHBHH", 0xB1, 3, 1, 4, 0x200D)]
+    # a wrong sequence id (7 instead of 4): INVALID_SEQUENCE_ID (0x2013), expecting 4
+    assert send(struct.pack("<BHBB", 0x02, 7, 1, 1)) == [struct.pack("<BHBHH", 0xB1, 7, 1, 4, 0x2013)]
+    # STC_do_step (seq 4): NRT only, NOT_SUPPORTED_PDU (0x4005), before the state check
+    assert send(struct.pack("<BHBBI", 0x07, 4, 1, 1, 1)) == [struct.pack("<BHBHH", 0xB1, 4, 1, 5, 0x4005)]
+    # INF_state (seq 5): RSP_state_ack with CONFIGURATION
+    assert send(struct.pack("<BHB", 0x80, 5, 1)) == [struct.pack("<BHBB", 0xB2, 5, 1, 1)]
+    # STC_deregister (seq 6, state CONFIGURATION): ack, then ALIVE; --once: the rig exits
+    assert send(struct.pack("<BHBB", 0x02, 6, 1, 1)) == [ack(6), state(0)]
     assert rig.proc.wait(10) == 0
 
 
+def test_a_foreign_dcp_slave_is_bad_input_before_anything_is_sent(system, tmp_path):
+    # DCPLib's example slave (example/master/Example-Slave-Description.xml: outputs y,
+    # inputs a, 10 ms) served by a DCP slave in its own process: one line naming what is
+    # missing, exit 2, no traceback and no "sending the safe command failed" (nothing was
+    # configured, nothing sent: the slave saw no datagram)
+    dcpx = tmp_path / "Example-Slave-Description.dcpx"
+    dcpx.write_text(EXAMPLE_SLAVE.replace("8080", "0"))  # the slave takes a port the system chose
+    server = subprocess.Popen([sys.executable, "-c", SERVE_DESCRIPTION, str(dcpx)], env=ENV, cwd=ROOT,
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = server.stdout.readline()
+        assert "serving" in line, line + server.stderr.read()
+        dcpx.write_text(EXAMPLE_SLAVE.replace("8080", line.split()[-1]))  # where it serves, for the master
+        r = hil(system, dcpx, tmp_path / "foreign.csv", "--stop-time", 1, timeout=60)
+        out, err = server.communicate("stop\n", timeout=20)
+    finally:
+        if server.poll() is None:
+            server.kill()
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr and "safe command" not in r.stderr, r.stderr
+    assert "the DCP slave 'dcpslave' is not a ball-screw rig: it has no variable dac_code, enable, encoder_count, " \
+           "status, rig_time_ns, sample, command_for, applied_for (it has y, a)" in lines[0]
+    assert out.split() == ["received", "0"], (out, err)
+    assert not (tmp_path / "foreign.csv").exists()
+
+
+EXAMPLE_SLAVE = """<?xml version="1.0" encoding="UTF-8"?>
+<dcpSlaveDescription dcpMajorVersion="1" dcpMinorVersion="0" dcpSlaveName="dcpslave"
+    uuid="b5279485-720d-4542-9f29-bee4d9a75ef9">
+  <OpMode><SoftRealTime/></OpMode>
+  <TimeRes><Resolution numerator="1" denominator="100" fixed="true" recommended="true"/></TimeRes>
+  <TransportProtocols>
+    <UDP_IPv4>
+      <Control host="127.0.0.1" port="8080"/>
+      <DAT_input_output host="127.0.0.1"><AvailablePortRange from="2048" to="65535"/></DAT_input_output>
+      <DAT_parameter host="127.0.0.1"><AvailablePortRange from="2048" to="65535"/></DAT_parameter>
+    </UDP_IPv4>
+  </TransportProtocols>
+  <CapabilityFlags canAcceptConfigPdus="true" canHandleReset="true" canHandleVariableSteps="true"
+      canMonitorHeartbeat="false" canProvideLogOnRequest="true" canProvideLogOnNotification="true"/>
+  <Variables>
+    <Variable name="y" valueReference="1"><Output><Float64 start="10.0"/></Output></Variable>
+    <Variable name="a" valueReference="2"><Input><Float64 start="0"/></Input></Variable>
+  </Variables>
+</dcpSlaveDescription>
+"""
+
+SERVE_DESCRIPTION = """
+import sys
+from hardware.dcp import DcpSlave, SlaveDescription
+slave = DcpSlave(SlaveDescription.read(sys.argv[1])).start()
+print("serving on port", slave.transport.local_address[1], flush=True)
+sys.stdin.readline()
+slave.close()
+print("received", slave.transport.stats.received, flush=True)
+"""
+
+
 # -- faults -------------------------------------------------------------------------------------
+def test_stale_samples_stop_the_run_in_the_safe_state(system, rig_factory, tmp_path):
+    # from 1 s each sample leaves the rig 3 ms later than the one before (--fault lag): the
+    # controller would act on ever older measurements (without the check the loop went
+    # unstable and only the velocity limit stopped it, 2 s later, with |q - q_d| 2.8 rad).
+    # The newest sample is older than 5 ms from the second sample after the fault and the
+    # run stops 50 ms later by the host's clock (sample_timeout), before the tracking error
+    # grows (bound: 0.01 rad, the issue's; R1's own error is about 1e-4 rad)
+    rig = rig_factory("--fault", "lag=3ms@1")
+    out = tmp_path / "stale.csv"
+    r = hil(system, rig.url, out, "--stop-time", 3)
+    assert r.returncode == 1, r.stderr
+    one_line(r.stderr, "stale samples")
+    result = read(out)
+    assert 1.0 <= result["time"][-1] < 1.5  # the rig's time: the fault is at 1 s, the stop a few samples after
+    assert np.max(np.abs(result["plant.q"] - result["trajectory.q_d"])) < 0.01
+    assert rig.proc.wait(10) == 0 and ends_safe(rig)
+    rows = rig.records()
+    assert np.max(np.abs(rows["q_true"] - np.interp(rows["time"], result["time"], result["trajectory.q_d"]))) < 0.01
+    # the timing report of a failed run: printed, in meta.json and beside the output
+    assert "rig timing:" in r.stdout and json.loads(out.with_suffix(".timing.json").read_text())["samples"] > 900
+    assert json.loads(out.with_suffix(".meta.json").read_text())["hardware"]["max_newest_age_ms"] > 5.0
+
+
+def test_lost_samples_the_run_follows_the_rigs_clock(system, rig_factory, tmp_path):
+    # from 1 s a twentieth of the samples are lost: the run's time is the rig's sample
+    # number times the step, so every row's time is the rig's clock at that sample less
+    # the first one's, the last row is at the stop time or the first sample after it, and
+    # fewer rows than samples were recorded
+    rig = rig_factory("--fault", "drop=0.05@1", "--seed", "5")
+    out = tmp_path / "drop.csv"
+    r = hil(system, rig.url, out, "--stop-time", 3)
+    assert r.returncode == 0, r.stderr
+    result = read(out)
+    rig_time = result["plant.rig_time"] - result["plant.rig_time"][0]
+    np.testing.assert_allclose(result["time"], rig_time, rtol=0, atol=1e-9)
+    lost = int(result["plant.lost"][-1])
+    assert 3.0 <= result["time"][-1] < 3.0 + 0.011  # at most 10 in a row are lost (max_lost)
+    assert 50 <= lost <= 200 and len(result) == 3001 + round((result["time"][-1] - 3.0) * 1e3) - lost
+    meta = json.loads(out.with_suffix(".meta.json").read_text())
+    assert meta["stop_reached"] == pytest.approx(result["time"][-1], abs=1e-9) and meta["hardware"]["lost"] == lost
+    assert rig.proc.wait(10) == 0 and ends_safe(rig)
+
+
+def test_a_constant_delay_is_late_not_stale(system, rig_factory, tmp_path):
+    # --fault delay=3ms: every sample 3 ms late, constant, the rig still samples on time:
+    # below the 5 ms bound the samples are not stale, but no command can be in force at
+    # the next sample (it leaves 3 ms after that sample's instant): missed deadlines
+    rig = rig_factory("--fault", "delay=3ms@1")
+    out = tmp_path / "delay.csv"
+    r = hil(system, rig.url, out, "--stop-time", 2)
+    assert r.returncode == 0, r.stderr
+    result = read(out)
+    assert len(result) == 2001 and result["plant.misses"][-1] >= 900  # (nearly) every one from 1 s
+    late = result["plant.lateness"][result["time"] > 1.01]
+    assert np.median(late) == pytest.approx(3e-3, abs=1e-3)  # the delay, plus or minus the machine's jitter
+    assert rig.proc.wait(10) == 0 and ends_safe(rig)
+
+
+
 def test_rig_killed_mid_run(system, rig_factory, tmp_path):
     rig = rig_factory("--fault", "die@1")  # the rig process ends at 1 s, no goodbye
     out = tmp_path / "die.csv"
@@ -251,9 +404,23 @@ def test_rig_killed_mid_run(system, rig_factory, tmp_path):
     result = read(out)  # the log up to the fault, readable
     assert 0.9 <= result["time"][-1] <= 1.2
     assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "failed"
+    assert json.loads(out.with_suffix(".timing.json").read_text())["samples"] >= 900  # the report of the way out
     assert rig.proc.wait(10) == 17
     # the rig itself recorded up to its death (it could not do more: a crash)
     assert 0.9 <= rig.records()["time"][-1] <= 1.1
+
+
+def test_a_rig_that_falls_silent_gets_the_safe_command(system, rig_factory, tmp_path):
+    # from 1 s the rig sends nothing (the link is lost one way, the rig still listens): the
+    # host's watchdog (50 ms without a sample) stops the run; the safe command still
+    # reaches the rig, which is left at 0 V with the amplifier off
+    rig = rig_factory("--fault", "silent@1")
+    out = tmp_path / "silent.csv"
+    r = hil(system, rig.url, out, "--stop-time", 3)
+    assert r.returncode == 1
+    one_line(r.stderr, "stopped answering")
+    assert 0.9 <= read(out)["time"][-1] <= 1.1  # the last sample the rig sent, on its clock
+    assert rig.proc.wait(10) == 0 and ends_safe(rig)
 
 
 def test_replies_later_than_the_deadline(system, rig_factory, tmp_path):
@@ -274,7 +441,7 @@ def test_replies_later_than_the_deadline(system, rig_factory, tmp_path):
     assert 1.0 <= result["time"][-1] <= 1.5
     # 2 ms a tick for 0.3 s: the rig is ~150 ticks behind its clock when the safe command comes
     # (the master's safe command on the wire after a late reply: tests/test_backends.py)
-    assert rig.proc.wait(10) == 0 and ends_safe(rig, master_command=False)
+    assert rig.proc.wait(10) == 0 and ends_safe(rig)
 
 
 def test_lost_packets_are_counted_and_a_burst_stops_the_run(system, rig_factory, tmp_path):
@@ -330,6 +497,10 @@ def test_position_limit_stops_in_the_safe_state(system, rig_factory, tmp_path):
     result = read(out)
     assert np.max(np.abs(result["plant.q"])) <= 0.021
     assert rig.proc.wait(10) == 0 and ends_safe(rig)
+    # a failed run's timing report: printed and beside the output, as meta.json's hardware
+    timing = json.loads(out.with_suffix(".timing.json").read_text())
+    assert "rig timing:" in r.stdout and timing == json.loads(out.with_suffix(".meta.json").read_text())["hardware"]
+    assert timing["samples"] == len(result)  # each recorded sample answered; the one past the limit stopped the run
 
 
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
@@ -344,9 +515,10 @@ def test_signals_during_a_run(system, rig_factory, tmp_path, sig, status):
     while time.monotonic() < deadline and (not partial.exists() or partial.stat().st_size < 150_000):  # ~0.5 s
         time.sleep(0.05)
     p.send_signal(sig)
-    _, err = p.communicate(timeout=30)
+    out_text, err = p.communicate(timeout=30)
     assert p.returncode == status, err
     assert "safe state" in err and "Traceback" not in err
+    assert "rig timing:" in out_text and out.with_suffix(".timing.json").is_file()
     assert 0.2 < read(out)["time"][-1] < 19.0
     assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "interrupted"
     assert rig.proc.wait(10) == 0 and ends_safe(rig)

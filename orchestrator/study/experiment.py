@@ -99,6 +99,13 @@ _NOMINAL = ("T_c", "T_s", "q_dot_s", "sigma_0", "sigma_1", "sigma_2")
 _ESTIMATOR_ON = {mode: int(number in (ABFORO, ORACLE)) for mode, number in MODES.items()}
 
 
+def told_the_truth(mode: float) -> bool:
+    """Whether a controller mode (its number) is the oracle's row: the one told the
+    simulated plant's true friction state and disturbance, which only a simulation has
+    (so no rig can run it)."""
+    return mode == MODES["oracle"]
+
+
 #: the system's own parameter set of the nominal model: --set nominal.J=0.3 sets controller.J and estimator.J
 NOMINAL = "nominal"
 
