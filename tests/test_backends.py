@@ -17,7 +17,7 @@ import pytest
 
 import hardware.backends
 from hardware.backends import DcpBackend
-from hardware.dcp import rig_description
+from hardware.rig import rig_description
 from hardware.dcp.transport import UdpTransport
 from hardware.hil import run_hil
 from orchestrator.cosim.errors import CosimError

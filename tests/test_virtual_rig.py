@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from hardware.backends import open_backend
-from hardware.dcp import RigStatus
+from hardware.device import RigStatus
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
