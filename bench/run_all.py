@@ -187,7 +187,9 @@ def hil(system: str, span: float) -> dict:
         rig.wait(30)
         if r.returncode != 0:
             return {"error": r.stderr.strip().splitlines()[-1]}
-        t = json.loads(out.with_suffix(".timing.json").read_text())
+        from orchestrator.cosim.outputs import sibling
+
+        t = json.loads(sibling(out, "timing.json").read_text())
         return {k: t[k] for k in ("samples", "cycle_ms", "lateness_ms", "misses", "lost")}
 
 

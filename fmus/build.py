@@ -356,6 +356,11 @@ def standalone_record() -> dict:
             "site_packages": site_packages}
 
 
+def check_standalone() -> None:
+    """A BuildError unless a standalone build can be made here (patchelf)."""
+    _patchelf()
+
+
 def _patchelf() -> str:
     candidates = [Path(sysconfig.get_path("scripts")) / "patchelf", Path(sys.executable).parent / "patchelf"]
     found = next((str(p) for p in candidates if p.is_file()), None) or shutil.which("patchelf")

@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orchestrator.cosim.outputs import meta_path, sibling
+
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 
@@ -120,13 +122,13 @@ def test_hil_over_udp_tracks_like_the_simulation(system, rig_factory, tmp_path):
     assert len(result) == 10001
     simulated, _ = run_closed_loop("S1", "R1", "ABFO", stop_time=10.0)
     assert measured_rms(result, 5.0) <= 2.0 * measured_rms(simulated, 5.0)
-    timing = json.loads(out.with_suffix(".timing.json").read_text())
+    timing = json.loads(sibling(out, "timing.json").read_text())
     for key in ("cycle_ms", "lateness_ms"):
         assert set(timing[key]) == {"p50", "p99", "max"} and 0 <= timing[key]["p50"] <= timing[key]["max"]
     assert timing["samples"] == 10000 and "misses" in timing and timing["device_clock"] is True
     assert sum(timing["histogram_ms"]["cycle"]) == 10000
     assert "rig timing:" in r.stdout and "p99" in r.stdout and "missed deadlines" in r.stdout
-    meta = json.loads(out.with_suffix(".meta.json").read_text())
+    meta = json.loads(meta_path(out).read_text())
     assert meta["status"] == "completed" and meta["hardware"]["samples"] == 10000
     assert rig.proc.wait(10) == 0  # --once: the rig leaves after the master deregistered
     assert ends_safe(rig)
@@ -237,7 +239,7 @@ def test_rig_killed_mid_run(system, rig_factory, tmp_path):
     one_line(r.stderr, "stopped answering")
     result = read(out)  # the log up to the fault, readable
     assert 0.9 <= result["time"][-1] <= 1.2
-    assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "failed"
+    assert json.loads(meta_path(out).read_text())["status"] == "failed"
     assert rig.proc.wait(10) == 17
     # the rig itself recorded up to its death (it could not do more: a crash)
     assert 0.9 <= rig.records()["time"][-1] <= 1.1
@@ -329,7 +331,7 @@ def test_signals_during_a_run(system, rig_factory, tmp_path, sig, status):
     assert p.returncode == status, err
     assert "safe state" in err and "Traceback" not in err
     assert 0.2 < read(out)["time"][-1] < 19.0
-    assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "interrupted"
+    assert json.loads(meta_path(out).read_text())["status"] == "interrupted"
     assert rig.proc.wait(10) == 0 and ends_safe(rig)
 
 

@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orchestrator.cosim.outputs import meta_path, sibling
+
 ROOT = Path(__file__).resolve().parent.parent
 TRIALS = 10
 
@@ -76,7 +78,7 @@ def test_a_signal_at_a_random_moment(system, tmp_path, sig, status):
             # the signal came before the interpreter reached the entry point (~30 ms of start-up
             # here, longer on a loaded machine): the default action ended it, which a shell
             # reports as the same status; by then it cannot have started anything
-            assert err == "" and not out.exists() and not out.with_suffix(".meta.json").exists(), (trial, err)
+            assert err == "" and not out.exists() and not meta_path(out).exists(), (trial, err)
             no_debris(tmpdir, out)
             early += 1
             continue
@@ -84,7 +86,7 @@ def test_a_signal_at_a_random_moment(system, tmp_path, sig, status):
         assert "Traceback" not in err and "Fatal" not in err, err
         no_debris(tmpdir, out)
         readable(out)
-        meta = out.with_suffix(".meta.json")
+        meta = meta_path(out)
         if meta.exists():  # no meta: stopped before the command knew its output
             assert json.loads(meta.read_text())["status"] == "interrupted"
     assert early <= TRIALS // 4, early  # the delays are 0.05-1 s: most signals reach the policy
@@ -208,11 +210,11 @@ def test_a_failed_run_leaves_its_own_file_and_bad_input_none(system, tmp_path):
     # fails while stepping (the network's input overflows at the first step): its own CSV
     failed = cosim(["run", system, "--stop-time", 2, "--output", out, "--set", "estimator.q_scale=1e-160"], tmp_path)
     assert failed.returncode == 1, failed.stderr
-    assert readable(out) < 2001 and json.loads(out.with_suffix(".meta.json").read_text())["status"] == "failed"
+    assert readable(out) < 2001 and json.loads(meta_path(out).read_text())["status"] == "failed"
     # bad input: nothing is created or touched
     fresh = tmp_path / "never.csv"
     bad = cosim(["run", system, "--stop-time", 1, "--output", fresh, "--set", "plant.J=-1"], tmp_path)
-    assert bad.returncode == 2 and not fresh.exists() and not fresh.with_suffix(".meta.json").exists()
+    assert bad.returncode == 2 and not fresh.exists() and not meta_path(fresh).exists()
 
 
 # -- 9: archives ---------------------------------------------------------------------------------------
@@ -248,7 +250,10 @@ def test_a_full_disk_keeps_whole_lines(system, tmp_path):
         r = cosim(["run", system, "--stop-time", 5, "--output", out], tmp_path)
         assert r.returncode == 1 and "No space left on device" in r.stderr and "Traceback" not in r.stderr, r.stderr
         assert 100 < readable(out) < 5001  # whole lines up to the full disk
-        assert [p.name for p in disk.iterdir()] == ["run.csv"]  # no partial, lock or temp file left
+        # no partial, lock or temp file left; the run's own meta says it failed (its room was kept from the start)
+        assert sorted(p.name for p in disk.iterdir()) == ["run.csv", "run.csv.meta.json"]
+        meta = json.loads(meta_path(out).read_text())
+        assert meta["status"] == "failed" and "No space left" in meta["error"], meta
     finally:
         subprocess.run(["umount", str(disk)], capture_output=True)
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.cosim.executors import LocalExecutor
+from orchestrator.cosim.executors import LocalExecutor, Task
 from orchestrator.study.sweep import Study, sweep
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -52,22 +52,36 @@ def test_a_study_runs_every_sample_and_mode_reproducibly(system, tmp_path):
 
 
 def test_a_failed_run_is_recorded_and_the_others_go_on(system, tmp_path):
+    # the network's input overflows at the first step with q_scale = 1e-160: a run that fails while stepping
+    study = Study(system=str(system), vary={"estimator.q_scale": [1e-160, 0.1]}, levels={"estimator.q_scale": True},
+                  modes=["ABFORO"], design="grid", stop_time=1.0)
+    summary = sweep(study, tmp_path / "f", jobs=2, show_progress=False)
+    got = {float(r["estimator.q_scale"]): r for r in rows(tmp_path / "f")}
+    assert got[1e-160]["status"] == "failed" and "estimator" in got[1e-160]["message"]
+    assert got[0.1]["status"] == "completed" and summary["failed"] == 1
+
+
+def test_a_value_out_of_range_is_refused_before_any_run(system, tmp_path):
+    from orchestrator.cosim.errors import UsageError
+
     study = Study(system=str(system), vary={"plant.J": [-1.0, 0.246]}, levels={"plant.J": True}, modes=["ABFO"],
                   design="grid", stop_time=1.0)
-    summary = sweep(study, tmp_path / "f", jobs=2, show_progress=False)
-    got = {float(r["plant.J"]): r for r in rows(tmp_path / "f")}
-    assert got[-1.0]["status"] == "failed" and "J = -1" in got[-1.0]["message"]
-    assert got[0.246]["status"] == "completed" and summary["failed"] == 1
+    with pytest.raises(UsageError, match="J = -1"):
+        sweep(study, tmp_path / "f", jobs=2, show_progress=False)
+    assert not (tmp_path / "f").exists()
 
 
 def test_a_killed_run_takes_only_itself_down():
-    results = dict((k, (ok, v)) for k, ok, v in LocalExecutor(2).run([(os.getpid, ()), (_kill_self, ()),
-                                                                      (os.getpid, ())]))
-    assert results[0][0] and results[2][0]
-    assert results[1] == (False, "the run's process died (killed by SIGKILL)")
+    results = {o.index: o for o in LocalExecutor(2).run([Task(_pid), Task(_kill_self), Task(_pid)])}
+    assert results[0].ok and results[2].ok
+    assert results[1][1:] == ("failed", "the run's process died (killed by SIGKILL)")
 
 
-def _kill_self():
+def _pid(progress):
+    return os.getpid()
+
+
+def _kill_self(progress):
     os.kill(os.getpid(), signal.SIGKILL)
 
 

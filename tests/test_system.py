@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orchestrator.cosim.outputs import meta_path, sibling
+
 from orchestrator.cosim.errors import UsageError
 from orchestrator.cosim.ssp import SSPArchive
 from orchestrator.cosim.system import open_system, run_system
@@ -158,7 +160,7 @@ def test_run_writes_csv_and_metadata_and_cleans_up(system, tmp_path):
     assert r.returncode == 0, r.stderr
     data = read_csv(out)
     assert data.dtype.names == ("time", "plant.q", "controller.u") and len(data) == 1001
-    meta = json.loads(out.with_suffix(".meta.json").read_text())
+    meta = json.loads(meta_path(out).read_text())
     assert meta["status"] == "completed" and meta["steps"] == 1000 and meta["algorithm"] == "gauss-seidel"
     assert meta["parameters"]["controller"]["k_1"] == 25.0 and meta["parameters"]["plant"]["friction_scale"] == 1.4
     assert set(meta["fmu_sha256"]) == {"trajectory", "plant", "controller", "estimator"}
@@ -178,7 +180,7 @@ def test_mat_output(system, tmp_path):
     np.testing.assert_array_equal(mat["time"], result["time"])
     np.testing.assert_array_equal(mat["plant"].q, result["plant.q"])
     np.testing.assert_array_equal(mat["controller"].u, result["controller.u"])
-    assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "completed"
+    assert json.loads(meta_path(out).read_text())["status"] == "completed"
 
 
 def test_ctrl_c_keeps_what_was_recorded(system, tmp_path):
@@ -202,7 +204,7 @@ def test_ctrl_c_keeps_what_was_recorded(system, tmp_path):
     assert "interrupted" in err and "Traceback" not in err
     data = read_csv(out)
     assert len(data) >= rows_while_running and not partial.exists()
-    assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "interrupted"
+    assert json.loads(meta_path(out).read_text())["status"] == "interrupted"
     assert list(tmpdir.iterdir()) == []
 
 
@@ -323,7 +325,8 @@ def test_compare_ctrl_c_in_one_process(system, tmp_path):
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
-    assert err.strip().splitlines()[-1] == "cosim: compare interrupted; no results written"
+    assert err.strip().splitlines()[-1] == ("cosim: compare stopped by SIGINT; no results written; the previous ones "
+                                            "are untouched")
     assert not (out / "results.json").exists() and list(tmpdir.iterdir()) == []
 
 

@@ -134,6 +134,10 @@ class Params:
     def _check_relations(self) -> None:
         """Constraints between fields; subclasses raise ParameterError."""
 
+    def check_step(self, dt: float) -> None:
+        """Raise ParameterError when one communication step of ``dt`` s is more than a model
+        with these parameters can take in bounded time (default: any step)."""
+
     # -- flat names ---------------------------------------------------------------
     @classmethod
     def flat_params(cls) -> dict[str, FlatParam]:

@@ -39,7 +39,9 @@ from .params import Params, group, param
 from .sensors import Actuator, ActuatorParams, CounterUnwrapper, Encoder, EncoderParams
 from .velocity import VelocityObserver, VelocityObserverParams
 
-__all__ = ["PlantParams", "VariationParams", "DisturbanceParams", "BallScrewPlant", "Measurement"]
+__all__ = ["PlantParams", "VariationParams", "DisturbanceParams", "BallScrewPlant", "Measurement", "MAX_SUBSTEPS"]
+
+MAX_SUBSTEPS = 10_000  # per communication step (about 50 ms of sub-steps here)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,7 +113,19 @@ class PlantParams(Params):
     q0: float = param(0.0, "rad", "initial position")
     q_dot0: float = param(0.0, "rad/s", "initial velocity")
     z0: float = param(0.0, "rad", "initial bristle deflection")
-    max_substep: float = param(1e-4, "s", "longest internal integration step", gt=0.0, le=1.0)
+    max_substep: float = param(1e-4, "s", "longest internal integration step", ge=1e-6, le=1.0)
+
+    def substeps(self, dt: float) -> int:
+        """Sub-steps of one communication step of ``dt`` s (at most MAX_SUBSTEPS: a step
+        then takes milliseconds, never minutes)."""
+        n = max(1, math.ceil(dt / self.max_substep - 1e-9))
+        if n > MAX_SUBSTEPS:
+            raise ParameterError(f"PlantParams: a step of {dt:g} s with max_substep = {self.max_substep:g} s is {n} "
+                                 f"sub-steps, more than {MAX_SUBSTEPS}; give a shorter step or a longer max_substep")
+        return n
+
+    def check_step(self, dt: float) -> None:
+        self.substeps(dt)
 
     def _check_relations(self) -> None:
         f = self.true_friction(0.0)  # T_s >= T_c after scaling
@@ -236,7 +250,7 @@ class BallScrewPlant(Model):
         """The state (q, q_dot, z) after dt from the current one with u_a held, and the
         disturbance impulse over the step (N.m.s, the integral of T_d); changes no state."""
         p = self.params
-        n = max(1, math.ceil(dt / p.max_substep - 1e-9))
+        n = p.substeps(dt)
         h = dt / n
         J = p.J + p.J_load
         s0, s2 = f.sigma_0, f.sigma_2

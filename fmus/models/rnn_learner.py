@@ -74,9 +74,9 @@ class RnnParams(DekfParams):
     :class:`.estimator.EstimatorParams`.
     """
 
-    n_inputs: int = param(3, "1", "network inputs (scaled to O(1) by the caller)", ge=1, integer=True)
-    n_hidden1: int = param(6, "1", "recurrent tanh neurons (hidden layer 1)", ge=1, integer=True)
-    n_hidden2: int = param(4, "1", "feed-forward tanh neurons (hidden layer 2)", ge=1, integer=True)
+    n_inputs: int = param(3, "1", "network inputs (scaled to O(1) by the caller)", ge=1, le=16, integer=True)
+    n_hidden1: int = param(6, "1", "recurrent tanh neurons (hidden layer 1)", ge=1, le=64, integer=True)
+    n_hidden2: int = param(4, "1", "feed-forward tanh neurons (hidden layer 2)", ge=1, le=64, integer=True)
     output_scale: float = param(0.05, "N.m", "output = output_scale x linear output neuron", gt=0.0)
     init_scale: float = param(0.1, "1", "initial weights uniform in [-init_scale, init_scale)", gt=0.0, le=10.0)
     seed: int = param(0, "1", "seed of the initial weights", ge=0, le=2**31 - 1, integer=True)

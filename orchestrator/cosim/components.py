@@ -30,6 +30,8 @@ class VariableInfo:
     start: Any = None
     depends_on: tuple[str, ...] | None = None  # outputs; None when not declared (assume all inputs)
     description: str = ""
+    min: float | None = None  # the declared range (FMI min/max), if any
+    max: float | None = None
 
 
 class Component(ABC):
@@ -70,6 +72,11 @@ class Component(ABC):
                 finite = False
             if not finite:
                 raise UsageError(f"{self.name}.{name} = {value!r} must be a finite number")
+        low, high = var.min, var.max
+        if (low is not None and float(value) < low) or (high is not None and float(value) > high):
+            unit = f" {var.unit}" if var.unit and var.unit != "1" else ""
+            raise UsageError(f"{self.name}.{name} = {float(value):g}{unit} is out of its declared range "
+                             f"[{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}]")
 
     def check_names(self, names: Sequence[str], causalities: Sequence[str] | None = None) -> None:
         for n in names:

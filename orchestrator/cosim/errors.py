@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from fmus.models.errors import ModelError
 
-__all__ = ["UsageError", "CosimError", "FMIError", "FMIUsageError", "ModelError"]
+__all__ = ["UsageError", "CosimError", "FMIError", "FMIUsageError", "ModelError", "OutputError"]
 
 
 class UsageError(Exception):
@@ -28,6 +28,11 @@ class CosimError(Exception):
         self.result = result
         self.stats = stats
         self.time = time
+
+
+class OutputError(CosimError):
+    """An output cannot be written (a full disk, a folder that went away): exit status 1;
+    the message says what became of the previous output."""
 
 
 class FMIError(CosimError):

@@ -27,12 +27,20 @@ from ctypes import byref
 from pathlib import Path
 from typing import Any, Sequence
 
+from . import signals
 from .components import Component, VariableInfo
 from .errors import CosimError, FMIError, FMIUsageError, UsageError
 
-__all__ = ["FMUComponent", "FMU3Component", "FMURefs", "fmi_version"]
+__all__ = ["FMUComponent", "FMU3Component", "FMURefs", "fmi_version", "variables_of", "check_guid"]
 
 log = logging.getLogger(__name__)
+signals.protect(__file__)  # a signal never raises while this module (or fmpy) is calling into an FMU
+
+
+def _protect_fmpy() -> None:
+    import fmpy
+
+    signals.protect(Path(fmpy.__file__).parent)
 
 _OK, _WARNING, _DISCARD, _ERROR, _FATAL = range(5)
 
@@ -99,6 +107,8 @@ class FMUComponent(Component):
     def __init__(self, name: str, path: str | Path):
         from fmpy import read_model_description
 
+        _protect_fmpy()
+
         self.name = name
         self.path = Path(path)
         self.messages: list[tuple[int, str | None, str]] = []  # (status, category, message), all of them
@@ -117,21 +127,16 @@ class FMUComponent(Component):
                              f"(FMI {md.fmiVersion})")
         self.model_description = md
         self.model_identifier = md.coSimulation.modelIdentifier
-        _check_guid(self.path, md, name)
+        check_guid(self.path, md, name)
         # fmpy reads FMI 3.0's canGetAndSetFMUState / canSerializeFMUState into these too
         self.can_get_state = bool(md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate)
-        deps = {u.variable.name: (None if u.dependencies is None else tuple(d.name for d in u.dependencies))
-                for u in md.outputs}
+        self.variables = variables_of(md)
         exchanged = [v for v in md.modelVariables if v.causality != "independent"]
-        self.variables = {
-            v.name: VariableInfo(v.name, v.causality, GENERIC_TYPES.get(v.type, v.type), v.unit or "", _start(v),
-                                 deps.get(v.name), v.description or "")
-            for v in exchanged
-        }
         self._vr = {v.name: v.valueReference for v in exchanged}
         self._types = {v.name: GENERIC_TYPES.get(v.type, v.type) for v in exchanged}
         try:
             self._dir = Path(tempfile.mkdtemp(prefix=f"fmu_{self.model_identifier}_"))
+            signals.protect(self._dir)  # no exception from a signal inside this FMU's own Python code
             self._open(md)
         except BaseException:
             self.close()
@@ -510,6 +515,24 @@ class FMU3Component(FMUComponent):
         fmu.fmi3FreeInstance(fmu.component)
 
 
+def variables_of(md) -> dict[str, VariableInfo]:
+    """The variables a master exchanges (all but FMI 3.0's ``time``), as the master names
+    them, with their declared output dependencies and ranges, from a model description."""
+    deps = {u.variable.name: (None if u.dependencies is None else tuple(d.name for d in u.dependencies))
+            for u in md.outputs}
+    return {v.name: VariableInfo(v.name, v.causality, GENERIC_TYPES.get(v.type, v.type), v.unit or "", _start(v),
+                                 deps.get(v.name), v.description or "", _bound(getattr(v, "min", None)),
+                                 _bound(getattr(v, "max", None)))
+            for v in md.modelVariables if v.causality != "independent"}
+
+
+def _bound(text) -> float | None:
+    try:
+        return None if text is None else float(text)
+    except (TypeError, ValueError):
+        return None
+
+
 def _start(v) -> Any:
     if v.start is None:
         return None
@@ -523,9 +546,10 @@ def _start(v) -> Any:
     return v.start
 
 
-def _check_guid(path: Path, md, name: str) -> None:
+def check_guid(path, md, name: str, label: str | None = None) -> None:
     """Our FMUs record the GUID their code was built with: a modelDescription that does not
-    match it belongs to another build (an archive put together from two)."""
+    match it belongs to another build (an archive put together from two). ``path``: the
+    FMU file or a file object of it (``label`` names it then)."""
     import json
     import zipfile
 
@@ -536,5 +560,5 @@ def _check_guid(path: Path, md, name: str) -> None:
         return  # not one of ours: nothing recorded to check against
     token = md.guid if md.fmiVersion.startswith("2") else getattr(md, "instantiationToken", md.guid)
     if built and token != built:
-        raise UsageError(f"{name}: {path.name}'s modelDescription has the GUID {token}, but its code was built "
+        raise UsageError(f"{name}: {label or Path(path).name}'s modelDescription has the GUID {token}, but its code was built "
                          f"with {built}: the FMU mixes two builds; rebuild it (cosim build --force)")

@@ -77,6 +77,7 @@ class _Stage:
 @dataclass
 class RunStats:
     steps: int = 0
+    rows: int = 0  # recorded (the steps' starts, and the last point of a completed run)
     wall_time: float = 0.0
     interrupted: bool = False
     signal: int | None = None  # the signal that interrupted the run (SIGINT, SIGTERM)
@@ -176,10 +177,12 @@ class Master:
         unknown = set(start_values) - set(self.by_name)
         if unknown:
             raise UsageError(f"no component {sorted(unknown)[0]!r}; components: {', '.join(self.by_name)}")
-        for comp in self.components:
-            comp.set_start_values(start_values.get(comp.name, {}))
-        for comp in self.components:
-            comp.initialize(start_time, stop_time)
+        with signals.deferred(reraise=False):  # FMU calls: a signal is looked at after them
+            for comp in self.components:
+                comp.set_start_values(start_values.get(comp.name, {}))
+            for comp in self.components:
+                comp.initialize(start_time, stop_time)
+        signals.check()
         self.time = start_time
 
     def schedule(self, record: Sequence[str]) -> Schedule:
@@ -215,12 +218,14 @@ class Master:
 
     def run(self, start_time: float, stop_time: float, record: Sequence[str] | None = None,
             csv_path=None, progress: Callable[[float], None] | None = None,
-            pacer=None, keep: bool = True) -> tuple[np.ndarray, RunStats]:
+            pacer=None, keep: bool = True, sink: Callable[[np.ndarray], None] | None = None
+            ) -> tuple[np.ndarray, RunStats]:
         """Step from start_time to stop_time (after :meth:`initialize`).
 
-        ``record``: "comp.var" names (default: every output). ``keep=False`` with a
-        ``csv_path``: the rows go to the file only (memory independent of the run's
-        length; the array returned holds the last rows). Returns the recorded
+        ``record``: "comp.var" names (default: every output). ``keep=False``: the rows
+        go to the file and the ``sink`` only (memory independent of the run's length;
+        the array returned holds the last rows); ``sink`` gets every recorded row once,
+        in blocks (:class:`.recording.Recorder`). Returns the recorded
         structured array and run statistics; on Ctrl-C the rows so far are returned
         (``stats.interrupted``); a component failure raises a CosimError (an FMIError
         for an FMI call) that carries them (``result``, ``stats``, ``time``).
@@ -230,7 +235,7 @@ class Master:
             f"{c.name}.{o}" for c in self.components for o in c.outputs()]
         schedule = self.schedule(names)
         try:
-            recorder = Recorder(names, csv_path, keep=keep)
+            recorder = Recorder(names, csv_path, keep=keep, sink=sink)
         except OSError as exc:
             raise UsageError(f"cannot write {csv_path}: {exc.strerror or exc}") from None
         stats = RunStats()
@@ -238,7 +243,7 @@ class Master:
         t0 = _time.perf_counter()
         clock = {"t": start_time}
         try:
-            with signals.scope():
+            with signals.scope(), signals.deferred(reraise=False):  # stop between two steps, never inside
                 self._loop(start_time, n, schedule, recorder, stats, clock, progress, pacer)
         except signals.Stopped as exc:  # a safe point outside the loop's own check (the pacer's sleep)
             stats.interrupted, stats.signal = True, exc.signum
@@ -255,6 +260,7 @@ class Master:
             except CosimError as exc:  # the last flush failed (a full disk): the run failed
                 failure = failure or exc
             stats.wall_time = _time.perf_counter() - t0
+            stats.rows = recorder.rows
             if pacer is not None:
                 stats.realtime = pacer.report()
         result = recorder.result()

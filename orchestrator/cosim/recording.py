@@ -9,14 +9,17 @@ the file is readable while the run goes on and after it dies or is interrupted.
 Rows live in fixed-size blocks: appending never copies what is stored (no growth
 spikes in a real-time loop). With ``keep=False`` only the rows not yet written are
 held, so memory does not grow with the length of the run; :meth:`Recorder.result` then
-has the last block only, and the whole run is in the file (if there is one).
+has the last block only, and the whole run is in the file (if there is one). A
+``sink`` sees every row once, a block at a time (a 2-D array, time first), before the
+block is reused: a consumer that keeps statistics or every n-th row (the comparison's
+metrics and figures) needs no copy of the run either.
 """
 from __future__ import annotations
 
 import os
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -27,9 +30,11 @@ BLOCK = 4096  # rows per block
 
 class Recorder:
     def __init__(self, names: Sequence[str], csv_path: str | Path | None = None,
-                 flush_interval: float = 0.05, keep: bool = True):
+                 flush_interval: float = 0.05, keep: bool = True, sink: Callable[[np.ndarray], None] | None = None):
         self.names = ["time", *names]
         self.keep = keep  # False: only the rows not yet written (and the last block) are held
+        self.sink = sink
+        self._sunk = 0       # rows given to the sink
         self._blocks: list[np.ndarray] = [np.empty((BLOCK, len(self.names)))]
         self._row = 0        # next row in the last block
         self._n = 0          # rows appended in all
@@ -57,6 +62,7 @@ class Recorder:
         self._n += 1
 
     def _next_block(self) -> None:
+        self._feed()
         if not self.keep:
             self.flush()  # everything in the block is in the file: reuse it
             self._row = 0
@@ -74,7 +80,7 @@ class Recorder:
         if self._fd is None or self._flushed == self._n:
             return
         lines = []
-        for block, start, stop in self._unflushed():
+        for block, start, stop in self._since(self._flushed):
             rows = block[start:stop].tolist()  # Python floats: repr round-trips them
             lines.append("\n".join([",".join(map(repr, r)) for r in rows]))
         data = ("\n".join(lines) + "\n").encode()
@@ -95,18 +101,26 @@ class Recorder:
         raise CosimError(f"cannot write {self.csv_path}: {exc.strerror or exc}; the rows written before stay "
                          "readable") from None
 
-    def _unflushed(self):
-        """(block, first row, end row) of the rows not written yet, oldest first."""
+    def _since(self, done: int):
+        """(block, first row, end row) of the rows from row number ``done`` on, oldest first."""
         first_row = self._n - self._row - (len(self._blocks) - 1) * BLOCK  # global index of blocks[0][0]
         for i, block in enumerate(self._blocks):
             base = first_row + i * BLOCK
             end = BLOCK if i < len(self._blocks) - 1 else self._row
-            start = max(0, self._flushed - base)
+            start = max(0, done - base)
             if start < end:
                 yield block, start, end
 
+    def _feed(self) -> None:
+        if self.sink is None or self._sunk == self._n:
+            return
+        for block, start, stop in list(self._since(self._sunk)):
+            self.sink(block[start:stop])
+        self._sunk = self._n
+
     def close(self) -> None:
         try:
+            self._feed()
             self.flush()
         finally:
             if self._fd is not None:

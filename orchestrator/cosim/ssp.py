@@ -19,11 +19,12 @@ import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from lxml import etree
 
-from .errors import UsageError
+from .errors import OutputError, UsageError
+from .inputs import archive_limits, check_input_file, read_input
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -153,44 +154,124 @@ def write_ssp(path: str | Path, system: SystemDescription, files: dict[str, Path
     (archive name -> local path, e.g. the FMUs under resources/)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".ssp.tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr("SystemStructure.ssd", ssd_document(system))
-        for comp in system.components:
-            for ps in comp.parameter_sets:
-                z.writestr(ps.source, ssv_document(ps.name, ps.values, ps.types))
-        for arcname, local in files.items():
-            z.write(local, arcname)
-    tmp.replace(path)  # atomic: a half-written archive never has the final name
+    tmp = path.with_name(path.name + ".partial")  # beside it: never outside the folder it goes to
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("SystemStructure.ssd", ssd_document(system))
+            for comp in system.components:
+                for ps in comp.parameter_sets:
+                    z.writestr(ps.source, ssv_document(ps.name, ps.values, ps.types))
+            for arcname, local in files.items():
+                z.write(local, arcname)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        tmp.replace(path)  # atomic: a half-written archive never has the final name
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
 # -- reading -------------------------------------------------------------------------
 
-#: what an archive may expand to before anything is extracted (a zip bomb is refused);
-#: COSIM_MAX_EXTRACTED_BYTES and COSIM_MAX_EXTRACTED_FILES raise (or lower) the limits
-MAX_EXTRACTED_BYTES = 2 * 1024**3
-MAX_FILES = 20_000
-
-
-def check_archive(path: Path, what: str) -> None:
-    """Refuse an archive that would expand beyond the limits, or whose members leave it."""
+def check_archive(path: Path | BinaryIO, what: str, where: str | None = None) -> None:
+    """Refuse an archive that would expand beyond the limits (inputs.archive_limits), or
+    whose members leave it; ``path`` is a file or a file object (an FMU inside an .ssp)."""
+    where = where or str(path)
     try:
         with zipfile.ZipFile(path) as z:
             infos = z.infolist()
-    except (zipfile.BadZipFile, OSError) as exc:
-        raise UsageError(f"{path} is a damaged {what}: {exc}") from None
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise UsageError(f"{where} is a damaged {what}: {exc}") from None
     total = sum(i.file_size for i in infos)
-    max_bytes = int(os.environ.get("COSIM_MAX_EXTRACTED_BYTES", MAX_EXTRACTED_BYTES))
-    max_files = int(os.environ.get("COSIM_MAX_EXTRACTED_FILES", MAX_FILES))
+    max_bytes, max_files = archive_limits()
     if len(infos) > max_files or total > max_bytes:
-        raise UsageError(f"{path}: the {what} would expand to {total / 1024**2:.4g} MiB in {len(infos)} files "
+        raise UsageError(f"{where}: the {what} would expand to {total / 1024**2:.4g} MiB in {len(infos)} files "
                          f"(limits {max_bytes / 1024**2:g} MiB, {max_files} files); not extracted. If it is "
                          "genuine, unzip it yourself and give the folder, or raise COSIM_MAX_EXTRACTED_BYTES")
     for i in infos:
         name = i.filename
         if name.startswith(("/", "\\")) or ".." in Path(name).parts or ":" in name.split("/")[0]:
-            raise UsageError(f"{path}: the {what} holds {name!r}, a path outside the archive; not extracted")
+            raise UsageError(f"{where}: the {what} holds {name!r}, a path outside the archive; not extracted")
+
+
+class SystemFiles:
+    """Where a system description and the files it names are read from: a folder on
+    disk, or an .ssp archive read in place (nothing extracted). Names are relative to
+    the .ssd's folder; every file is a regular file within its kind's limit."""
+
+    def __init__(self, where: str, folder: Path | None = None, archive: zipfile.ZipFile | None = None):
+        self.where, self.folder, self.archive = where, folder, archive
+
+    @classmethod
+    def open(cls, path: str | Path) -> tuple["SystemFiles", str]:
+        """The files of a system path (.ssp, SSP folder or .ssd) and the .ssd's name in them."""
+        p = Path(path)
+        if not p.exists():
+            raise UsageError(f"system file {p} does not exist; build it with 'cosim build' or check the path")
+        if p.is_dir():
+            if not (p / "SystemStructure.ssd").exists():
+                raise UsageError(f"{p} has no SystemStructure.ssd")
+            return cls(str(p), folder=p), "SystemStructure.ssd"
+        if p.suffix.lower() == ".ssd":
+            check_input_file(p, "system description")
+            return cls(str(p.parent), folder=p.parent), p.name
+        check_input_file(p, "system file", "archive")
+        if not zipfile.is_zipfile(p):
+            raise UsageError(f"{p} is not an SSP archive (not a zip file); give an .ssp, an SSP folder or an .ssd")
+        check_archive(p, "SSP archive")
+        try:
+            files = cls(str(p), archive=zipfile.ZipFile(p))
+        except (zipfile.BadZipFile, OSError) as exc:
+            raise UsageError(f"{p} is a damaged SSP archive: {exc}") from None
+        if not files.exists("SystemStructure.ssd"):
+            files.close()
+            raise UsageError(f"{p} has no SystemStructure.ssd")
+        return files, "SystemStructure.ssd"
+
+    def close(self) -> None:
+        if self.archive is not None:
+            self.archive.close()
+
+    def path_of(self, name: str) -> str:
+        return f"{self.where}/{name}" if self.archive is not None else str(self.folder / name)
+
+    def exists(self, name: str) -> bool:
+        if self.archive is not None:
+            return _member(self.archive, name) is not None
+        return (self.folder / name).exists()
+
+    def read(self, name: str, what: str, kind: str = "document") -> bytes:
+        if self.archive is None:
+            return read_input(self.folder / name, what, kind)
+        info = _member(self.archive, name)
+        if info is None:
+            raise UsageError(f"{what} {name} is missing from {self.where}")
+        try:
+            return self.archive.read(info)
+        except (zipfile.BadZipFile, OSError, EOFError, RuntimeError) as exc:  # RuntimeError: encrypted
+            raise UsageError(f"{self.where} is a damaged SSP archive ({name}: {exc})") from None
+
+
+def _member(archive: zipfile.ZipFile, name: str) -> zipfile.ZipInfo | None:
+    clean = Path(name).as_posix()
+    while clean.startswith("./"):
+        clean = clean[2:]
+    try:
+        return archive.getinfo(clean)
+    except KeyError:
+        return None
+
+
+def describe_system(path: str | Path) -> SystemDescription:
+    """The system's description read in place (an archive is not extracted)."""
+    files, ssd = SystemFiles.open(path)
+    try:
+        desc = parse_ssd(files, ssd)
+    finally:
+        files.close()
+    desc.from_archive = files.archive is not None
+    return desc
 
 
 class SSPArchive:
@@ -206,36 +287,29 @@ class SSPArchive:
 
     def __enter__(self) -> SystemDescription:
         p = self.path
-        if not p.exists():
-            raise UsageError(f"system file {p} does not exist; build it with 'cosim build' or check the path")
-        if p.is_dir():
-            ssd = p / "SystemStructure.ssd"
-        elif p.suffix.lower() == ".ssd":
-            ssd = p
-        else:
-            if not zipfile.is_zipfile(p):
-                raise UsageError(f"{p} is not an SSP archive (not a zip file); give an .ssp, an SSP folder or an .ssd")
-            check_archive(p, "SSP archive")
-            self._tmp = tempfile.mkdtemp(prefix="cosim_ssp_")
-            try:
-                with zipfile.ZipFile(p) as z:
-                    z.extractall(self._tmp)
-            except (zipfile.BadZipFile, OSError) as exc:
-                self.close()
-                raise UsageError(f"{p} is a damaged SSP archive: {exc}") from None
-            except BaseException:  # Ctrl-C or SIGTERM while extracting: leave nothing behind
-                self.close()
-                raise
-            ssd = Path(self._tmp) / "SystemStructure.ssd"
-        if not ssd.exists():
-            self.close()
-            raise UsageError(f"{p} has no SystemStructure.ssd")
+        files, ssd = SystemFiles.open(p)  # checked: exists, regular, bounded, not a bomb
+        archive = files.archive is not None
+        files.close()
+        if not archive:
+            return parse_ssd(SystemFiles(files.where, folder=files.folder), ssd)
+        self._tmp = tempfile.mkdtemp(prefix="cosim_ssp_")
         try:
-            desc = read_ssd(ssd)
-        except BaseException:
+            with zipfile.ZipFile(p) as z:
+                z.extractall(self._tmp)
+            if not (Path(self._tmp) / ssd).exists():
+                raise UsageError(f"{p} has no SystemStructure.ssd")
+            desc = parse_ssd(SystemFiles(str(p), folder=Path(self._tmp)), ssd)
+        except (zipfile.BadZipFile, EOFError) as exc:
+            self.close()
+            raise UsageError(f"{p} is a damaged SSP archive: {exc}") from None
+        except OSError as exc:
+            self.close()
+            raise OutputError(f"cannot extract {p} into {tempfile.gettempdir()}: {exc.strerror or exc}; free some "
+                              "space there or point TMPDIR at a folder with room") from None
+        except BaseException:  # bad input, Ctrl-C or SIGTERM while extracting: leave nothing behind
             self.close()
             raise
-        desc.from_archive = self._tmp is not None
+        desc.from_archive = True
         return desc
 
     def __exit__(self, *exc) -> None:
@@ -247,20 +321,28 @@ class SSPArchive:
             self._tmp = None
 
 
-def _parse(path: Path, what: str) -> etree._Element:
+_PARSER = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False)
+
+
+def _parse(data: bytes, where: str, what: str) -> etree._Element:
     try:
-        return etree.parse(str(path)).getroot()
-    except (etree.XMLSyntaxError, OSError) as exc:
+        return etree.fromstring(data, _PARSER)
+    except etree.XMLSyntaxError as exc:
         reason = " ".join(str(exc).split())  # lxml's messages can hold a newline: one line
-        raise UsageError(f"{path} is not a valid {what}: {reason}") from None
+        raise UsageError(f"{where} is not a valid {what}: {reason}") from None
 
 
 def read_ssv(path: Path) -> ParameterSet:
-    root = _parse(path, "SSV parameter file")
+    path = Path(path)
+    return _ssv(read_input(path, "SSV parameter file"), str(path), path.stem)
+
+
+def _ssv(data: bytes, where: str, stem: str) -> ParameterSet:
+    root = _parse(data, where, "SSV parameter file")
     if root.tag != _q("ssv", "ParameterSet"):
-        raise UsageError(f"{path} is not an SSV parameter set (root element {etree.QName(root).localname})")
-    ps = _parameter_set(root, str(path))
-    ps.name = root.get("name") or path.stem
+        raise UsageError(f"{where} is not an SSV parameter set (root element {etree.QName(root).localname})")
+    ps = _parameter_set(root, where)
+    ps.name = root.get("name") or stem
     return ps
 
 
@@ -292,57 +374,69 @@ def _float(el, attr: str, default=None):
 
 
 def read_ssd(ssd: Path) -> SystemDescription:
-    root = _parse(ssd, "SSP system description")
+    """An .ssd file on disk; the .ssv files it binds are read from its folder."""
+    ssd = Path(ssd)
+    return parse_ssd(SystemFiles(str(ssd.parent), folder=ssd.parent), ssd.name)
+
+
+def parse_ssd(files: SystemFiles, ssd_name: str) -> SystemDescription:
+    """The system description ``ssd_name`` of ``files`` (with the .ssv files it binds)."""
+    where = files.path_of(ssd_name)
+    root = _parse(files.read(ssd_name, "system description"), where, "SSP system description")
     if root.tag != _q("ssd", "SystemStructureDescription"):
-        raise UsageError(f"{ssd} is not an SSP system description (root element {etree.QName(root).localname})")
+        raise UsageError(f"{where} is not an SSP system description (root element {etree.QName(root).localname})")
     system = root.find("ssd:System", NS)
     if system is None:
-        raise UsageError(f"{ssd} has no ssd:System element")
-    base = ssd.parent
-    components = []
-    for c in system.iterfind("ssd:Elements/ssd:Component", NS):
-        name, source = c.get("name"), c.get("source")
-        if not name or not source:
-            raise UsageError(f"{ssd}: a component has no name or no source")
-        comp = ComponentDescription(name, source)
-        for k in c.iterfind("ssd:Connectors/ssd:Connector", NS):
-            typed = next(iter(k), None)
-            comp.connectors.append(Connector(k.get("name"), k.get("kind"),
-                                             etree.QName(typed).localname if typed is not None else "Real"))
-        for b in c.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
-            src = b.get("source")
-            if src is not None:
-                ssv = base / src
-                if not ssv.exists():
-                    raise UsageError(f"{ssd}: component {name} binds {src}, which is not in the system")
-                ps = read_ssv(ssv)
-                ps.source = src
-            else:
-                inline = b.find("ssd:ParameterValues/ssv:ParameterSet", NS)
-                if inline is None:
-                    continue
-                ps = _parameter_set(inline, f"{ssd}: component {name}")
-            comp.parameter_sets.append(ps)
-        components.append(comp)
-    names = {c.name for c in components}
-    connections = []
-    for k in system.iterfind("ssd:Connections/ssd:Connection", NS):
-        ends = (k.get("startElement"), k.get("startConnector"), k.get("endElement"), k.get("endConnector"))
-        if None in ends:
-            raise UsageError(f"{ssd}: a connection lacks startElement/startConnector/endElement/endConnector")
-        for e in (ends[0], ends[2]):
-            if e not in names:
-                raise UsageError(f"{ssd}: connection {ends[0]}.{ends[1]} -> {ends[2]}.{ends[3]} names "
-                                 f"no component {e!r}")
-        connections.append(ends)
+        raise UsageError(f"{where} has no ssd:System element")
+    components = [_component(c, files, where) for c in system.iterfind("ssd:Elements/ssd:Component", NS)]
+    connections = _connections(system, {c.name for c in components}, where)
     exp = root.find("ssd:DefaultExperiment", NS)
     step_el = root.find("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/osp:Algorithm/osp:FixedStepAlgorithm", NS)
     return SystemDescription(
-        name=root.get("name") or system.get("name") or ssd.stem,
+        name=root.get("name") or system.get("name") or Path(ssd_name).stem,
         components=components,
         connections=connections,
         start_time=_float(exp, "startTime", 0.0),
         stop_time=_float(exp, "stopTime"),
         step=_float(step_el, "baseStepSize"),
-        root=base,
+        root=files.folder,
     )
+
+
+def _component(c, files: SystemFiles, where: str) -> ComponentDescription:
+    name, source = c.get("name"), c.get("source")
+    if not name or not source:
+        raise UsageError(f"{where}: a component has no name or no source")
+    comp = ComponentDescription(name, source)
+    for k in c.iterfind("ssd:Connectors/ssd:Connector", NS):
+        typed = next(iter(k), None)
+        comp.connectors.append(Connector(k.get("name"), k.get("kind"),
+                                         etree.QName(typed).localname if typed is not None else "Real"))
+    for b in c.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+        src = b.get("source")
+        if src is not None:
+            if not files.exists(src):
+                raise UsageError(f"{where}: component {name} binds {src}, which is not in the system")
+            ps = _ssv(files.read(src, "SSV parameter file"), files.path_of(src), Path(src).stem)
+            ps.source = src
+        else:
+            inline = b.find("ssd:ParameterValues/ssv:ParameterSet", NS)
+            if inline is None:
+                continue
+            ps = _parameter_set(inline, f"{where}: component {name}")
+        comp.parameter_sets.append(ps)
+    return comp
+
+
+def _connections(system, names: set[str], where: str) -> list[tuple[str, str, str, str]]:
+    connections = []
+    for k in system.iterfind("ssd:Connections/ssd:Connection", NS):
+        ends = (k.get("startElement"), k.get("startConnector"), k.get("endElement"), k.get("endConnector"))
+        if None in ends:
+            raise UsageError(f"{where}: a connection lacks startElement/startConnector/endElement/endConnector")
+        for e in (ends[0], ends[2]):
+            if e not in names:
+                raise UsageError(f"{where}: connection {ends[0]}.{ends[1]} -> {ends[2]}.{ends[3]} names "
+                                 f"no component {e!r}")
+        connections.append(ends)
+    return connections

@@ -1,17 +1,20 @@
 """Loading and running a system file: what ``cosim run`` does, as functions.
 
-:func:`open_system` loads an SSP system (archive, folder or .ssd) into components (FMUs
-or the same models in process) with their start values; :func:`run_system` runs it with
-the master and returns the recorded structured array (time first) and a dict of the
-run's metadata (also written beside a CSV output as ``<name>.meta.json``). Examples are
-in :mod:`orchestrator.api`.
+:func:`check_run` checks a run before anything starts (the system read in place, see
+:mod:`.preview`: every name, value, step, span and output); :func:`open_system` loads an
+SSP system (archive, folder or .ssd) into components (FMUs or the same models in
+process) with their start values; :func:`run_system` does both and runs the system with
+the master, and returns the recorded structured array (time first) and a dict of the
+run's metadata. A run's options are one record, :class:`RunOptions`. With an output,
+the run's set (the data, ``<output>.meta.json``, ``<output>.timing.json`` for a
+session's report) is published as :mod:`.outputs` describes. Examples are in
+:mod:`orchestrator.api`.
 """
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
-import json
-import logging
 import math
 import platform
 import signal
@@ -20,14 +23,19 @@ import time
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
+
+import numpy as np
 
 from . import signals
 from .components import Component, ModelComponent
-from .errors import UsageError
+from .errors import CosimError, OutputError, UsageError
 from .master import DEFAULT_MAX_STEPS, Connection, Master
-from .outputs import OutputLock, check_writable, partial_path
+from .outputs import OutputFile, check_writable, meta_path
+from .preview import SystemPreview, check_models, preview
 from .ssp import SSPArchive, SystemDescription, check_archive
+
+OUTPUT_SUFFIXES = (".csv", ".mat")
 
 
 def parse_assignment(text: str) -> tuple[str, str, float]:
@@ -83,6 +91,62 @@ def exit_status(info: dict) -> int:
     return 143 if info.get("signal") == "SIGTERM" else 130
 
 
+@dataclass(frozen=True)
+class RunOptions:
+    """How to run a system file: ``cosim run``'s options, with the command line's defaults.
+
+    ``stop_time`` and ``step`` in s (default: the system's DefaultExperiment, else 1 s
+    and 1 ms); ``overrides``: "comp.var" -> value, after the default and the selected
+    ``parameter_sets``; ``record``: "comp.var" names (default: every output);
+    ``output``: a CSV (streamed) or a .mat, published as a set (:mod:`.outputs`);
+    ``realtime``: a real-time factor; ``progress(t)``: called after every step;
+    ``sink(rows)``: every recorded row once, in blocks (time first); ``keep=False``:
+    memory independent of the run's length (``result`` then holds the last rows; the
+    rest went to the file and the sink); ``replace``: see :func:`open_system`;
+    ``session(system, step)``: a context manager around initialization and stepping
+    (the hardware adapter's real-time set-up and timing report), whose dict goes to
+    ``info["hardware"]`` and ``<output>.timing.json``; ``max_steps``: a longer run is
+    refused before it starts, with its estimate.
+    """
+
+    stop_time: float | None = None
+    step: float | None = None
+    algorithm: str = "gauss-seidel"
+    parameter_sets: Sequence[str] = ()
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    record: Sequence[str] | None = None
+    output: str | Path | None = None
+    realtime: float | None = None
+    backend: str = "fmu"
+    progress: Callable[[float], None] | None = None
+    sink: Callable[[np.ndarray], None] | None = None
+    keep: bool = True
+    replace: Mapping[str, Callable[[str], Component]] = field(default_factory=dict)
+    session: Callable | None = None
+    max_steps: int = DEFAULT_MAX_STEPS
+
+    @property
+    def out(self) -> Path | None:
+        return Path(self.output) if self.output is not None else None
+
+    @property
+    def mat(self) -> bool:
+        return self.out is not None and self.out.suffix.lower() == ".mat"
+
+
+@dataclass
+class RunPlan:
+    """A run checked before anything started (:func:`check_run`)."""
+
+    system: SystemPreview
+    start_values: dict[str, dict[str, Any]]
+    start: float
+    stop: float
+    step: float
+    steps: int
+    record: list[str]
+
+
 @dataclass
 class LoadedSystem:
     description: SystemDescription
@@ -113,10 +177,59 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def check_output(output: str | Path | None, what: str = "--output") -> Path | None:
+    """A file output that can be written and that names its format (.csv or .mat)."""
+    if output is None:
+        return None
+    out = Path(output)
+    check_writable(out, what)
+    if out.suffix.lower() not in OUTPUT_SUFFIXES:
+        raise UsageError(f"{what} {out}: the name must end in .csv or .mat")
+    return out
+
+
+def check_run(path: str | Path, options: RunOptions | None = None, system: SystemPreview | None = None) -> RunPlan:
+    """Check a run of the system file with ``options`` before anything starts: the
+    system read in place (nothing extracted or loaded), every name and value against
+    what its component declares (and our models' params records), the connections and
+    their algebraic loops, the recorded names, the span and step, the real-time factor,
+    the output. Raises UsageError (one line); creates nothing. ``system``: the
+    system's :func:`.preview.preview` when it is at hand (many runs of one system)."""
+    opts = options or RunOptions()
+    check_output(opts.output)
+    system = system or preview(path, opts.backend, opts.replace)
+    desc = system.description
+    by_name = {c.name: c for c in system.components}
+    start = _start_values(desc, by_name, opts.replace, opts.parameter_sets, opts.overrides)
+    stop, h = _span(desc, opts.stop_time, opts.step)
+    connections, _ = _connections(desc, by_name, opts.replace)
+    master = Master(system.components, connections, h, opts.algorithm, max_steps=opts.max_steps)
+    n = master.step_count(desc.start_time, stop)
+    record = list(opts.record) if opts.record is not None else [
+        f"{c.name}.{o}" for c in system.components for o in c.outputs()]
+    master.schedule(record)
+    check_models(system, start, h)
+    if opts.realtime is not None:
+        from .realtime import Pacer
+        Pacer(opts.realtime, h)
+    return RunPlan(system, start, desc.start_time, stop, h, n, record)
+
+
+def _connections(desc: SystemDescription, by_name, replace) -> tuple[list[Connection], list[Connection]]:
+    """The system's connections, and apart those to variables a replacement lacks."""
+    connections, dropped = [], []
+    for ends in desc.connections:
+        conn = Connection(*ends)
+        missing = [f"{n}.{v}" for n, v in ((conn.src, conn.src_var), (conn.dst, conn.dst_var))
+                   if n in (replace or {}) and v not in by_name[n].variables]
+        (dropped if missing else connections).append(conn)
+    return connections, dropped
+
+
 @contextlib.contextmanager
 def open_system(path: str | Path, backend: str = "fmu", parameter_sets: Sequence[str] = (),
-                overrides: dict[str, float] | None = None,
-                replace: dict[str, Callable[[str], Component]] | None = None) -> Iterator[LoadedSystem]:
+                overrides: Mapping[str, float] | None = None,
+                replace: Mapping[str, Callable[[str], Component]] | None = None) -> Iterator[LoadedSystem]:
     """Load a system file; components are FMUs (``backend="fmu"``) or the same models
     in process (``"inprocess"``). Start values = the default parameter sets, then the
     selected ones, then ``overrides`` ("comp.var" -> value), checked against each
@@ -138,33 +251,12 @@ def open_system(path: str | Path, backend: str = "fmu", parameter_sets: Sequence
         comps: list[Component] = []
         hashes: dict[str, str] = {}
         try:
-            root = desc.root.resolve()
             for c in desc.components:
                 signals.check()  # a safe point between two components (never inside an FMU call)
-                fmu = (desc.root / c.source).resolve()
-                if desc.from_archive and fmu != root and root not in fmu.parents:
-                    raise UsageError(f"component {c.name}: its source {c.source} points outside the system {path}; "
-                                     "sources must be inside it")
-                if not fmu.exists():
-                    raise UsageError(f"component {c.name}: {c.source} is missing from {path}")
-                if zipfile.is_zipfile(fmu):
-                    check_archive(fmu, "FMU")
-                hashes[c.name] = _sha256(fmu)
-                if c.name in replace:
-                    comps.append(replace[c.name](c.name))
-                elif backend == "inprocess":
-                    comps.append(ModelComponent(c.name, _model_identifier(fmu)))
-                else:
-                    from .fmu import FMUComponent
-                    comps.append(FMUComponent(c.name, fmu))
+                comps.append(_load(desc, c, path, backend, replace, hashes))
             by_name = {c.name: c for c in comps}
             start = _start_values(desc, by_name, replace, parameter_sets, overrides)
-            connections, dropped = [], []
-            for ends in desc.connections:
-                conn = Connection(*ends)
-                missing = [f"{n}.{v}" for n, v in ((conn.src, conn.src_var), (conn.dst, conn.dst_var))
-                           if n in replace and v not in by_name[n].variables]
-                (dropped if missing else connections).append(conn)
+            connections, dropped = _connections(desc, by_name, replace)
             signals.check()
             yield LoadedSystem(desc, comps, connections, start, hashes, dropped)
         finally:
@@ -173,10 +265,30 @@ def open_system(path: str | Path, backend: str = "fmu", parameter_sets: Sequence
                     comp.close()
 
 
+def _load(desc: SystemDescription, c, path, backend: str, replace, hashes: dict[str, str]) -> Component:
+    """One component of the system: its replacement, the model in process, or the FMU."""
+    root = desc.root.resolve()
+    fmu = (desc.root / c.source).resolve()
+    if desc.from_archive and fmu != root and root not in fmu.parents:
+        raise UsageError(f"component {c.name}: its source {c.source} points outside the system {path}; "
+                         "sources must be inside it")
+    if not fmu.exists():
+        raise UsageError(f"component {c.name}: {c.source} is missing from {path}")
+    if zipfile.is_zipfile(fmu):
+        check_archive(fmu, "FMU")
+    hashes[c.name] = _sha256(fmu)
+    if c.name in replace:
+        return replace[c.name](c.name)
+    if backend == "inprocess":
+        return ModelComponent(c.name, _model_identifier(fmu))
+    from .fmu import FMUComponent
+    return FMUComponent(c.name, fmu)
+
+
 def _start_values(desc, by_name, replace, parameter_sets, overrides) -> dict[str, dict[str, Any]]:
     """The default sets, the selected sets, then the overrides; each checked against its variable."""
     start = desc.start_values(list(parameter_sets))
-    for name in replace:
+    for name in replace or {}:
         start[name] = {k: v for k, v in start.get(name, {}).items() if k in by_name[name].variables}
     for full, value in (overrides or {}).items():
         comp, var = full.split(".", 1) if "." in full else (full, "")
@@ -191,106 +303,86 @@ def _start_values(desc, by_name, replace, parameter_sets, overrides) -> dict[str
     return start
 
 
-def run_system(path: str | Path, *, stop_time: float | None = None, step: float | None = None,
-               algorithm: str = "gauss-seidel", parameter_sets: Sequence[str] = (),
-               overrides: dict[str, float] | None = None, record: Sequence[str] | None = None,
-               output: str | Path | None = None, realtime: float | None = None,
-               backend: str = "fmu", progress=None, replace=None, session=None, keep: bool = True,
-               max_steps: int = DEFAULT_MAX_STEPS):
+def run_system(path: str | Path, options: RunOptions | None = None, **changes: Any):
     """Run a system file with the fmpy-based master; returns (result, info).
 
-    ``output``: a CSV (streamed to ``<output>.partial``, renamed to ``<output>`` when the
-    run ends, however it ends) or a ``.mat``; ``<output>.meta.json`` beside it; one
-    writer at a time (``<output>.lock``). ``keep=False`` with a CSV output: the rows go
-    to the file only, so memory does not grow with the run (``result`` then holds the
-    last rows; read the file for all).
-
-    ``replace``: see :func:`open_system`. ``session(system, step)``: a context manager
-    entered around initialization and stepping (the hardware adapter's real-time set-up
-    and timing report); the dict it yields goes to ``info["hardware"]``. ``max_steps``:
-    a longer run is refused before it starts, with its estimate.
+    ``options`` (:class:`RunOptions`), or its fields as keywords (they change the
+    record given, or the defaults). Everything is checked before anything starts
+    (:func:`check_run`). With an output, the run's set is published when the run ends:
+    completed; or stopped by a signal or failed after it recorded something, then
+    marked so in its meta.json (status interrupted or failed, the rows recorded so
+    far kept); with nothing recorded, the previous output is left untouched.
     """
-    out = Path(output) if output is not None else None
-    if out is not None:
-        check_writable(out, "--output")
-        if out.suffix.lower() not in (".csv", ".mat"):
-            raise UsageError(f"--output {out}: the name must end in .csv or .mat")
-    with OutputLock(out) if out is not None else contextlib.nullcontext():
-        try:
-            return _run(path, stop_time, step, algorithm, parameter_sets, overrides, record, out, realtime,
-                        backend, progress, replace, session, keep, max_steps)
-        except signals.Stopped as exc:  # while loading or initializing: nothing recorded
-            if out is not None:
-                _write_json(out.with_suffix(".meta.json"), {"system": str(path), "status": "interrupted",
-                                                            "signal": signal.Signals(exc.signum).name,
-                                                            "steps": 0, "phase": "loading"})
-            raise
-        finally:
-            if out is not None:
-                _settle(out)
+    opts = dataclasses.replace(options or RunOptions(), **changes)
+    plan = check_run(path, opts)
+    with OutputFile(opts.out) if opts.out is not None else contextlib.nullcontext() as outset:
+        result, info, failure = _execute(path, opts, plan, outset)
+        if outset is not None:
+            _publish(outset, opts, result, info)
+    if failure is not None:
+        raise failure
+    return result, info
 
 
-def _settle(out: Path) -> None:
-    """This run's file under the final name: the partial one renamed, or none at all
-    (a run that recorded no row leaves no file: a header alone is not a result, and
-    fmpy's read_csv cannot read it)."""
-    part = partial_path(out)
-    if part.exists() and (out.suffix.lower() != ".csv" or _has_rows(part)):
-        part.replace(out)
-        return
-    part.unlink(missing_ok=True)
-    out.unlink(missing_ok=True)  # nor an older run's file beside this run's meta.json
-
-
-def _has_rows(csv: Path) -> bool:
-    with open(csv, "rb") as f:
-        head = f.read(1 << 16)
-    first = head.find(b"\n")
-    return first >= 0 and len(head) > first + 1
-
-
-def _run(path, stop_time, step, algorithm, parameter_sets, overrides, record, out, realtime, backend, progress,
-         replace, session, keep, max_steps):
-    mat = out is not None and out.suffix.lower() == ".mat"
-    with open_system(path, backend, parameter_sets, overrides, replace) as system:
-        desc = system.description
-        stop, h = _span(desc, stop_time, step)
-        master = Master(system.components, system.connections, h, algorithm, max_steps=max_steps)
-        master.step_count(desc.start_time, stop)  # before anything is initialized
+def _execute(path, opts: RunOptions, plan: RunPlan, outset: OutputFile | None):
+    """Load, initialize and run; returns (result, info, the failure to raise or None).
+    Stopped while loading or initializing (nothing recorded) propagates."""
+    csv = outset.partial() if outset is not None and not opts.mat else None
+    failure, result = None, None
+    with open_system(path, opts.backend, opts.parameter_sets, opts.overrides, opts.replace) as system:
+        master = Master(system.components, system.connections, plan.step, opts.algorithm, max_steps=opts.max_steps)
         pacer = None
-        if realtime is not None:
+        if opts.realtime is not None:
             from .realtime import Pacer
-            pacer = Pacer(realtime, h)
-        failure, result, stats = None, None, None
-        with (session(system, h) if session else contextlib.nullcontext({})) as extra:
-            master.initialize(desc.start_time, stop, system.start_values)  # bad input: nothing written
-            signals.check()
-            info = _run_info(path, backend, algorithm, h, desc.start_time, stop, parameter_sets, system)
+            pacer = Pacer(opts.realtime, plan.step)
+        with (opts.session(system, plan.step) if opts.session else contextlib.nullcontext({})) as extra:
+            master.initialize(plan.start, plan.stop, system.start_values)  # bad input: nothing written
+            info = _run_info(path, opts, plan, system)
             t0 = time.time()
             try:
-                result, stats = master.run(desc.start_time, stop, record,
-                                           csv_path=None if mat or out is None else partial_path(out),
-                                           progress=progress, pacer=pacer, keep=keep or mat)
-            except BaseException as exc:
-                failure = exc
-                stats = getattr(exc, "stats", None)
+                result, stats = master.run(plan.start, plan.stop, opts.record, csv_path=csv, progress=opts.progress,
+                                           pacer=pacer, keep=opts.keep or opts.mat, sink=opts.sink)
+            except CosimError as exc:  # what was recorded travels with it
+                failure, stats, result = exc, exc.stats, exc.result
                 info.update({"status": "failed", "error": getattr(stats, "error", None) or str(exc),
                              "wall_time_s": time.time() - t0})
-                result = getattr(exc, "result", None)
         if extra:
             info["hardware"] = extra
-        if mat and result is not None:
-            write_mat(partial_path(out), result)  # all of it, or what was recorded up to the failure
-        if failure is None:
-            info.update({"status": "interrupted" if stats.interrupted else "completed", "steps": stats.steps,
-                         "signal": signal.Signals(stats.signal).name if stats.signal else None,
-                         "stop_reached": desc.start_time + stats.steps * h,
-                         "wall_time_s": stats.wall_time, "realtime": stats.realtime})
-        if out is not None:
-            _write_json(out.with_suffix(".meta.json"), info)
-        if failure is not None:
-            raise failure
-        return result, info
+    if failure is None:
+        info.update({"status": "interrupted" if stats.interrupted else "completed", "steps": stats.steps,
+                     "signal": signal.Signals(stats.signal).name if stats.signal else None,
+                     "stop_reached": plan.start + stats.steps * plan.step,
+                     "wall_time_s": stats.wall_time, "realtime": stats.realtime})
+    info["rows"] = stats.rows if stats is not None else 0
+    return result, info, failure
+
+
+def _publish(outset: OutputFile, opts: RunOptions, result, info: dict) -> None:
+    """The run's set in place, marked with its status; nothing recorded: none at all."""
+    if not info.get("rows"):
+        return  # the previous output stays as it was
+    if opts.mat:
+        try:
+            write_mat(outset.partial(), result)  # all of it, or what was recorded up to the failure
+        except OSError as exc:
+            raise OutputError(f"cannot write {opts.out}: {exc.strerror or exc}; the previous {opts.out} (if any) is "
+                              "untouched") from None
+    if info.get("hardware"):
+        path = outset.partial("timing.json")
+        try:
+            path.write_text(_json(info["hardware"]))
+        except OSError as exc:
+            raise OutputError(f"cannot write {outset.final('timing.json')}: {exc.strerror or exc}") from None
+    outset.publish(info["status"], **{k: v for k, v in info.items() if k != "status"})
+    info["files"] = {"data": str(opts.out), "meta": str(meta_path(opts.out))}
+    if info.get("hardware"):
+        info["files"]["timing"] = str(outset.final("timing.json"))
+
+
+def _json(data: dict) -> str:
+    import json
+
+    return json.dumps(data, indent=2, default=str)
 
 
 def _span(desc: SystemDescription, stop_time, step) -> tuple[float, float]:
@@ -301,14 +393,10 @@ def _span(desc: SystemDescription, stop_time, step) -> tuple[float, float]:
     return stop, h
 
 
-def _is_mat(output) -> bool:
-    return output is not None and Path(output).suffix.lower() == ".mat"
-
-
-def _run_info(path, backend, algorithm, h, start, stop, parameter_sets, system) -> dict[str, Any]:
+def _run_info(path, opts: RunOptions, plan: RunPlan, system: LoadedSystem) -> dict[str, Any]:
     return {
-        "system": str(path), "backend": backend, "algorithm": algorithm, "step": h,
-        "start_time": start, "stop_time": stop, "parameter_sets": list(parameter_sets),
+        "system": str(path), "backend": opts.backend, "algorithm": opts.algorithm, "step": plan.step,
+        "start_time": plan.start, "stop_time": plan.stop, "parameter_sets": list(opts.parameter_sets),
         "parameters": system.start_values, "fmu_sha256": system.fmu_hashes,
         "versions": _versions(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
@@ -337,15 +425,3 @@ def _versions() -> dict[str, str]:
         except md.PackageNotFoundError:
             out[pkg] = "not installed"
     return out
-
-
-def _write_json(path: Path, data: dict) -> None:
-    """Whole or not at all (temp + rename); a full disk is said in one line, not raised."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps(data, indent=2, default=str))
-        tmp.replace(path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        logging.getLogger("cosim").error("cannot write %s: %s", path, exc.strerror or exc)

@@ -19,8 +19,10 @@ from typing import Any, Mapping, Sequence
 
 from fmus.models.paper import J as J_PAPER
 
+from orchestrator.cosim import signals
 from orchestrator.cosim.components import Component
 from orchestrator.cosim.errors import UsageError
+from orchestrator.cosim.outputs import OutputFolder
 from orchestrator.cosim.system import open_system
 
 from .driver import DRIVER
@@ -28,7 +30,7 @@ from .experiment import ExperimentRecord, experiment_settings, run_experiment
 from .presliding import PreslidingData, PreslidingFit, check_excitation, fit_presliding, presliding_data
 from .static import HoldPoints, StaticFit, fit_static, hold_points
 
-__all__ = ["identify", "IdentificationResult", "PARAMETERS", "Z95"]
+__all__ = ["identify", "check_identify", "IdentificationResult", "IdentifyPlan", "PARAMETERS", "Z95"]
 
 PARAMETERS = ("T_c", "T_s", "q_dot_s", "sigma_0", "sigma_1", "sigma_2")
 Z95 = 1.959963984540054  # two-sided 95 % of the normal distribution
@@ -85,7 +87,11 @@ def identify(system_path: str | Path | None, *, parameter_sets: Sequence[str] = 
         (:class:`.plan.ExperimentParams`: limits, torque limit, time budget, speeds, ...).
     out : str or Path or None
         Folder for parameters.json, fit.json, controller.ssv, plant.ssv, report.md, the
-        figures and experiment.csv (the recording); nothing is written when None.
+        figures and experiment.csv (the recording), one output set with DIR/meta.json
+        (orchestrator/cosim/outputs.py): published whole when the fit is done; when the
+        experiment stops early (a limit, a signal) or the fit is interrupted, the set is
+        experiment.csv alone (the rows recorded), marked so in meta.json; with nothing
+        recorded the previous results are untouched. Nothing is written when None.
     seed : int
         Seed of the bootstraps behind the confidence intervals.
     plant : Component or None
@@ -94,46 +100,116 @@ def identify(system_path: str | Path | None, *, parameter_sets: Sequence[str] = 
         here (with the ``<its name>.*`` overrides) and not closed: its owner closes it.
 
     Raises UsageError (one line: what is wrong and what to do) for bad settings, a
-    limit hit, and data that cannot determine the parameters.
+    limit hit, and data that cannot determine the parameters; everything that can be
+    checked before the experiment is (:func:`check_identify`).
     """
+    plan = check_identify(system_path, parameter_sets=parameter_sets, overrides=overrides, backend=backend,
+                          out=out, seed=seed, plant=plant)
+    if plan.out is None:
+        return analyse(_experiment(plan, None), seed)
+    with OutputFolder(plan.out, "--out") as outset:
+        csv = outset.staging / "experiment.csv"
+        try:
+            record = _experiment(plan, csv)
+        except (UsageError, signals.Stopped) as exc:
+            _keep_recording(outset, csv, "interrupted" if isinstance(exc, signals.Stopped) else "failed", exc)
+            if isinstance(exc, UsageError):
+                raise UsageError(str(exc).replace(str(csv), str(plan.out / "experiment.csv"))) from None
+            raise
+        try:
+            result = analyse(record, seed)
+        except (UsageError, signals.Stopped) as exc:  # the fit: the experiment's recording is whole
+            _keep_recording(outset, csv, "interrupted" if isinstance(exc, signals.Stopped) else "failed", exc,
+                            phase="fit")
+            raise
+        from .report import write_outputs
+
+        written = write_outputs(result, outset.staging)
+        outset.publish("completed", command="identify", parameters=result.parameters, seed=seed)
+        result.out = plan.out
+        result.files = {k: plan.out / p.relative_to(outset.staging) for k, p in written.items()}
+    return result
+
+
+@dataclasses.dataclass
+class IdentifyPlan:
+    """An identification checked before anything starts (:func:`check_identify`)."""
+
+    system: str | Path | None
+    parameter_sets: Sequence[str]
+    settings: Any          # ExperimentParams
+    mine: dict[str, Any]   # experiment.* as given
+    rest: dict[str, Any]   # the system's overrides
+    backend: str
+    out: Path | None
+    plant: Component | None
+
+
+def check_identify(system_path, *, parameter_sets=(), overrides=None, backend="fmu", out=None, seed=0,
+                   plant=None) -> IdentifyPlan:
+    """Everything an identification can be told wrong before it starts (UsageError): the
+    experiment's settings, the seed, the output folder, and the system read in place (its
+    plant and every start value)."""
+    from orchestrator.cosim.inputs import check_seed
+    from orchestrator.cosim.outputs import check_writable_folder
+    from orchestrator.cosim.system import RunOptions, check_run
+
     mine, rest = _split(overrides, DRIVER)
-    settings = experiment_settings(mine)  # checked before anything is loaded
+    settings = experiment_settings(mine)
+    check_seed(seed)
     out = Path(out) if out is not None else None
-    csv = None
     if out is not None:
-        _prepare(out)
-        csv = out / "experiment.csv"
-    if plant is not None:
-        plant_values = {k.split(".", 1)[1]: v for k, v in rest.items() if k.split(".", 1)[0] == plant.name}
+        check_writable_folder(out, "--out")
+    if plant is None:
+        if system_path is None:
+            raise UsageError("identify needs a system file or a plant component")
+        plan = check_run(system_path, RunOptions(parameter_sets=parameter_sets, overrides=rest, backend=backend))
+        names = [c.name for c in plan.system.components]
+        if PLANT not in names:
+            raise UsageError(f"{system_path} has no component {PLANT!r}; components: {', '.join(names)}")
+    else:
         others = {k: v for k, v in rest.items() if k.split(".", 1)[0] != plant.name}
         if others and system_path is None:
             raise UsageError(f"--set {next(iter(others))}: with a plant component and no system, only "
                              f"{plant.name}.* and experiment.* can be set")
-        system_J = _system_inertia(system_path, parameter_sets, others) if system_path is not None else None
-        settings = _with_inertia(settings, mine, system_J)
-        record = run_experiment(plant, settings, plant_values, csv)
-    else:
-        if system_path is None:
-            raise UsageError("identify needs a system file or a plant component")
-        with open_system(system_path, backend, parameter_sets, rest) as system:
-            comps = {c.name: c for c in system.components}
-            if PLANT not in comps:
-                raise UsageError(f"{system_path} has no component {PLANT!r}; components: {', '.join(comps)}")
-            settings = _with_inertia(settings, mine, system.start_values.get(CONTROLLER, {}).get("J"))
-            record = run_experiment(comps[PLANT], settings, system.start_values.get(PLANT, {}), csv)
-    result = analyse(record, seed)
-    if out is not None:
-        from .report import write_outputs
+        if system_path is not None:
+            check_run(system_path, RunOptions(parameter_sets=parameter_sets, overrides=others, backend="inprocess"))
+    return IdentifyPlan(system_path, parameter_sets, settings, mine, rest, backend, out, plant)
 
-        result.out = out
-        result.files = write_outputs(result, out)
-    return result
+
+def _experiment(plan: IdentifyPlan, csv: Path | None) -> ExperimentRecord:
+    settings, rest = plan.settings, plan.rest
+    if plan.plant is not None:
+        plant = plan.plant
+        plant_values = {k.split(".", 1)[1]: v for k, v in rest.items() if k.split(".", 1)[0] == plant.name}
+        others = {k: v for k, v in rest.items() if k.split(".", 1)[0] != plant.name}
+        system_J = _system_inertia(plan.system, plan.parameter_sets, others) if plan.system is not None else None
+        return run_experiment(plant, _with_inertia(settings, plan.mine, system_J), plant_values, csv)
+    with open_system(plan.system, plan.backend, plan.parameter_sets, rest) as system:
+        comps = {c.name: c for c in system.components}
+        settings = _with_inertia(settings, plan.mine, system.start_values.get(CONTROLLER, {}).get("J"))
+        return run_experiment(comps[PLANT], settings, system.start_values.get(PLANT, {}), csv)
+
+
+def _keep_recording(outset, csv: Path, status: str, exc: BaseException, phase: str = "experiment") -> None:
+    """An experiment that stopped early: its recording alone is the set, marked so; nothing
+    recorded: the previous results stay."""
+    if not csv.exists():
+        return
+    with open(csv, "rb") as f:
+        if f.read(1 << 16).count(b"\n") < 2:  # a header alone: nothing recorded
+            return
+    outset.publish(status, command="identify", phase=phase, reason=" ".join(str(exc).split()) or type(exc).__name__)
 
 
 def _system_inertia(system_path, parameter_sets, overrides) -> float | None:
-    """The controller's nominal J in the system's start values (its components are not run)."""
-    with open_system(system_path, "inprocess", parameter_sets, overrides) as system:
-        return system.start_values.get(CONTROLLER, {}).get("J")
+    """The controller's nominal J in the system's start values (read in place; nothing is run)."""
+    from orchestrator.cosim.ssp import describe_system
+
+    key = f"{CONTROLLER}.J"
+    if key in (overrides or {}):
+        return float(overrides[key])
+    return describe_system(system_path).start_values(list(parameter_sets)).get(CONTROLLER, {}).get("J")
 
 
 def _with_inertia(settings, mine: Mapping[str, Any], system_J: float | None):
@@ -141,15 +217,6 @@ def _with_inertia(settings, mine: Mapping[str, Any], system_J: float | None):
     if "J" in mine:
         return settings
     return experiment_settings({**settings.flat(), "J": float(system_J) if system_J is not None else J_PAPER})
-
-
-def _prepare(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} is a file; give a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"cannot write to {out}: {exc.strerror or exc}") from None
 
 
 def analyse(record: ExperimentRecord, seed: int = 0) -> IdentificationResult:

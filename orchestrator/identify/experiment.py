@@ -21,6 +21,7 @@ import numpy as np
 
 from fmus.models.errors import ModelError
 
+from orchestrator.cosim import signals
 from orchestrator.cosim.components import Component
 from orchestrator.cosim.errors import UsageError
 from orchestrator.cosim.master import Connection, Master
@@ -96,8 +97,8 @@ def run_experiment(plant: Component, settings: ExperimentParams, plant_values: M
         raise UsageError(f"{exc}{kept}") from None
     finally:
         driver.close()
-    if stats.interrupted:
-        raise KeyboardInterrupt
+    if stats.interrupted:  # by SIGINT or SIGTERM: the command exits 130 or 143
+        raise signals.Stopped(stats.signal)
     return ExperimentRecord(
         t=result["time"], q=result[f"{p}.q"], q_dot=result[f"{p}.q_dot"], u_applied=result[f"{p}.u_applied"],
         u=result[f"{driver.name}.u"], segment=result[f"{driver.name}.segment"],

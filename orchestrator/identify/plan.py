@@ -61,7 +61,7 @@ class ExperimentParams(Params):
     q_limit: float = param(5.0, "rad", "soft position limit: |q - q(0)| above it stops the experiment", gt=0.0)
     v_limit: float = param(2.0, "rad/s", "soft velocity limit: |q_dot| above it stops the experiment", gt=0.0)
     u_max: float = param(1.0, "N.m", "torque limit: the command is clamped to +-u_max", gt=0.0)
-    t_budget: float = param(200.0, "s", "total time budget of the experiment", gt=0.0)
+    t_budget: float = param(200.0, "s", "total time budget of the experiment", gt=0.0, le=3600.0)
     stop_duration: float = param(0.5, "s", "time at u = 0 after a stop before the run ends", ge=0.0, le=10.0)
     stall_time: float = param(1.0, "s", "saturated this long without following the speed: stop", gt=0.0)
     # the velocity loop

@@ -1,60 +1,125 @@
 """``cosim compare``: the paper's comparison on the FMUs through the master.
 
-Every requested scenario runs AB, ABFO, ABFORO and the oracle (DESIGN.md section 6)
-from the shipped system file, each run's start values from
-:func:`.experiment.run_values`; runs go to parallel processes when the machine has
-cores to spare. Writes DIR/results.json, DIR/report.md and the figures (PNG) in the
-spirit of the paper's Figs. 5-15.
+Every requested scenario runs AB, ABFO, ABFORO and the oracle (docs/benchmark.md) from
+the shipped system file, each run's start values from :func:`.experiment.run_values`;
+runs go to parallel processes (an :class:`orchestrator.cosim.executors.Executor`) when
+the machine has cores to spare. A comparison is one record, :class:`CompareJob`,
+checked whole before anything starts (:meth:`CompareJob.check`). Writes DIR/results.json,
+DIR/report.md and the figures (PNG) in the spirit of the paper's Figs. 5-15, as one
+output set (DIR/meta.json names them): published when every run completed and every
+file is written, else the previous results are left untouched.
 """
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 from orchestrator.cosim import signals
-from orchestrator.cosim.errors import UsageError
-from orchestrator.cosim.outputs import OutputLock, check_writable, partial_path
+from orchestrator.cosim.errors import CosimError, OutputError, UsageError
+from orchestrator.cosim.executors import Executor, LocalExecutor, Progress, Task, stopped
+from orchestrator.cosim.outputs import OutputFolder, check_writable_folder
 
-from .experiment import MODES, RECORD, REFERENCES, SCENARIOS, STEP, STOP_TIME, evaluate_claims, metrics, \
-    run_values, window_for
+from .experiment import MODES, RECORD, REFERENCES, SCENARIOS, STEP, STOP_TIME, evaluate_claims, run_values, \
+    window_for
 from .report import write_report, write_summary
+from .streams import RunSink, plot_every
 
-PLOT_EVERY = 10  # keep every 10th sample (10 ms) for the figures
-
-_progress = None  # shared step counter of the runs' processes
+PROGRESS_EVERY = 500  # steps between two reports of a run's progress
 
 
 def run_one(system: str, scenario: str, reference: str, mode: str, overrides: dict, backend: str,
-            stop_time: float, nominal: dict | None = None) -> dict:
-    """One row of the comparison: its metrics and the series the figures need."""
+            stop_time: float, nominal: dict | None = None, progress: Progress | None = None) -> dict:
+    """One row of the comparison: its metrics and the series the figures need (kept as
+    the run goes: memory does not grow with the span)."""
     from orchestrator.cosim.system import run_system
 
-    counter = _progress
-    state = {"last": 0}
+    progress = progress or Progress()
+    done = {"steps": 0}
 
-    def progress(t: float) -> None:
-        k = int(t / STEP)
-        if counter is not None and k - state["last"] >= 500:
-            with counter.get_lock():
-                counter.value += k - state["last"]
-            state["last"] = k
+    def on_step(t: float) -> None:
+        k = int(round(t / STEP))
+        if k - done["steps"] >= PROGRESS_EVERY:
+            progress.add(k - done["steps"])
+            done["steps"] = k
 
+    steps = int(round(stop_time / STEP))
+    sink = RunSink(window_for(stop_time), RECORD, plot_every(steps + 1))
     values = run_values(scenario, reference, mode, overrides, nominal)
-    result, info = run_system(system, stop_time=stop_time, overrides=values,
-                              record=RECORD, backend=backend, progress=progress)
-    if info["status"] != "completed":  # a signal reached this run: a truncated run is not a result
-        signals.check()
-    if counter is not None:
-        with counter.get_lock():
-            counter.value += info["steps"] - state["last"]
-    reduced = result[::PLOT_EVERY]
-    return {"scenario": scenario, "mode": mode, "metrics": metrics(result, window_for(stop_time)).as_dict(),
-            "wall_time_s": info["wall_time_s"], "fmu_sha256": info["fmu_sha256"],
-            "series": {n: reduced[n].tolist() for n in reduced.dtype.names}}
+    _, info = run_system(system, stop_time=stop_time, overrides=values, record=RECORD, backend=backend,
+                         progress=on_step, sink=sink, keep=False)
+    stopped(info)  # a signal reached this run: a truncated run is not a result
+    progress.add(info["steps"] - done["steps"])
+    return {"scenario": scenario, "mode": mode, "metrics": sink.window.metrics().as_dict(),
+            "wall_time_s": info["wall_time_s"], "fmu_sha256": info["fmu_sha256"], "series": sink.series()}
+
+
+@dataclass
+class CompareJob:
+    """One comparison: which rows, on which system, into which folder.
+
+    ``references``: one of R1-R3 (DIR/results.json in the one-reference shape), or
+    ``"all"``, a comma-separated text or a sequence of them: every reference's runs
+    share one pool of processes, each reference gets DIR/<reference>/ (results.json,
+    report.md, figures) and DIR/results.json holds them all under ``"references"``,
+    with DIR/report.md the tables. ``nominal``: "controller.var" -> value, the nominal
+    model every row but the oracle is told (``--set-file DIR/controller.ssv`` from
+    ``cosim identify``).
+    """
+
+    scenarios: Sequence[str] = tuple(SCENARIOS)
+    references: str | Sequence[str] = "R1"
+    overrides: dict = field(default_factory=dict)
+    out: Path = Path("results/compare")
+    system: str | Path = "systems/ballscrew.ssp"
+    backend: str = "fmu"
+    stop_time: float = STOP_TIME
+    jobs: int | None = None
+    nominal: dict = field(default_factory=dict)
+    show_progress: bool = True
+
+    @property
+    def single(self) -> bool:
+        return isinstance(self.references, str) and self.references in REFERENCES
+
+    @property
+    def reference_list(self) -> list[str]:
+        return references_from(self.references)
+
+    def runs(self) -> list[tuple[tuple[str, str, str], Task]]:
+        """(reference, scenario, mode) and its task, for every row."""
+        return [((r, s, m), Task(run_one, (str(self.system), s, r, m, self.overrides, self.backend, self.stop_time,
+                                           self.nominal)))
+                for r in self.reference_list for s in self.scenarios for m in MODES]
+
+    def check(self, system: bool = True) -> None:
+        """Everything before anything starts (one UsageError): the names, the span, the
+        output folder and, with ``system``, every run's values on the system read in place."""
+        for s in self.scenarios:
+            if s not in SCENARIOS:
+                raise UsageError(f"unknown scenario {s!r}; use one of {', '.join(SCENARIOS)} or all")
+        self.reference_list  # noqa: B018 - checks the names
+        self.out = Path(self.out)
+        check_writable_folder(self.out, "--out")
+        if self.stop_time < 2 * STEP:
+            raise UsageError(f"--stop-time {self.stop_time:g} s is shorter than the two steps a window needs")
+        if system:
+            self._check_runs()
+
+    def _check_runs(self) -> None:
+        from orchestrator.cosim.preview import preview
+        from orchestrator.cosim.system import RunOptions, check_run
+
+        if not Path(self.system).exists():
+            raise UsageError(f"system file {self.system} does not exist; run 'cosim build' first")
+        seen = preview(self.system, self.backend)
+        for (r, s, m), _ in self.runs():
+            values = run_values(s, r, m, self.overrides, self.nominal)
+            check_run(self.system, RunOptions(stop_time=self.stop_time, overrides=values, record=RECORD,
+                                              backend=self.backend), system=seen)
 
 
 def compare(scenarios: Sequence[str] = tuple(SCENARIOS), reference: str | Sequence[str] = "R1",
@@ -62,28 +127,12 @@ def compare(scenarios: Sequence[str] = tuple(SCENARIOS), reference: str | Sequen
             system: str | Path = "systems/ballscrew.ssp", backend: str = "fmu",
             stop_time: float = STOP_TIME, jobs: int | None = None, show_progress: bool = True,
             nominal: dict | None = None) -> dict:
-    """Run the comparison and write DIR/results.json and the report; returns the results.
-
-    ``reference``: one of R1-R3 (DIR/results.json in DESIGN.md's shape), or ``"all"``, a
-    comma-separated text or a sequence of them: every reference's runs share one pool of
-    processes, each reference gets DIR/<reference>/ (results.json, report.md, figures) and
-    DIR/results.json holds them all under ``"references"``, with DIR/report.md the tables.
-    ``nominal``: "controller.var" -> value, the nominal model every row but the oracle is
-    told (``cosim compare --set-file DIR/controller.ssv`` from ``cosim identify``)."""
-    for s in scenarios:
-        if s not in SCENARIOS:
-            raise UsageError(f"unknown scenario {s!r}; use one of {', '.join(SCENARIOS)} or all")
-    references = references_from(reference)
-    system = str(system)
-    if not Path(system).exists():
-        raise UsageError(f"system file {system} does not exist; run 'cosim build' first")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} is a file; give a folder for the results and the report")
-    check_writable(out / "results.json", "--out")
-    with OutputLock(out, "--out"):
-        return _compare(scenarios, references, overrides, out, system, backend, stop_time, jobs, show_progress,
-                        nominal, single=isinstance(reference, str) and reference in REFERENCES)
+    """Run the comparison and write DIR/results.json and the report; returns the results
+    (the fields are :class:`CompareJob`'s)."""
+    job = CompareJob(list(scenarios), reference, dict(overrides or {}), Path(out), system, backend, stop_time, jobs,
+                     dict(nominal or {}), show_progress)
+    job.check()
+    return run_compare(job)
 
 
 def references_from(reference: str | Sequence[str]) -> list[str]:
@@ -96,78 +145,70 @@ def references_from(reference: str | Sequence[str]) -> list[str]:
     return list(dict.fromkeys(reference))
 
 
-def _compare(scenarios, references, overrides, out: Path, system: str, backend, stop_time, jobs, show_progress,
-             nominal, single: bool) -> dict:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"cannot make the folder --out {out}: {exc.strerror or exc}") from None
-    runs = [((r, s, m), (system, s, r, m, overrides or {}, backend, stop_time, nominal or {}))
-            for r in references for s in scenarios for m in MODES]
+def run_compare(job: CompareJob, executor: Executor | None = None) -> dict:
+    """Run a checked job; the output set is published only when it is whole."""
+    runs = job.runs()
     t0 = time.time()
-    outcomes = _run_all(runs, jobs, int(round(stop_time / STEP)), f"compare {','.join(references)}",
-                        show_progress)
-    common = {"window": list(window_for(stop_time)), "stop_time": stop_time, "step": STEP, "backend": backend,
-              "system": system, "overrides": overrides or {}, "nominal": nominal or {},
-              "wall_time_s": time.time() - t0, "fmu_sha256": next(iter(outcomes.values()))["fmu_sha256"]}
-    per_reference = {}
-    for r in references:
-        table = {s: {m: outcomes[r, s, m]["metrics"] for m in MODES} for s in scenarios}
-        per_reference[r] = {"reference": r, "scenarios": table, "checks": evaluate_claims(table, r), **common}
-    for r, results in per_reference.items():  # one reference: DIR itself; several: DIR/<reference>/
-        folder = out if single else out / r
-        folder.mkdir(exist_ok=True)
-        _write_json(folder / "results.json", results)
-        write_report(folder, results, {(s, m): v["series"] for (rr, s, m), v in outcomes.items() if rr == r})
-    if single:
-        return per_reference[references[0]]
-    results = {"references": per_reference, **common}
-    _write_json(out / "results.json", results)
-    write_summary(out, results)
+    with OutputFolder(job.out, "--out") as outset:
+        with executor or LocalExecutor(job.jobs or max(1, min(len(runs), os.cpu_count() or 1))) as ex:
+            outcomes = _run_all(ex, runs, job)
+        try:
+            results = _write(job, outcomes, outset.staging, time.time() - t0)
+        except OSError as exc:
+            raise OutputError(f"cannot write the results in {job.out}: {exc.strerror or exc}; the previous results "
+                              "there are untouched") from None
+        outset.publish("completed", command="compare", system=str(job.system), references=job.reference_list,
+                       scenarios=list(job.scenarios), stop_time=job.stop_time)
     return results
 
 
-def _write_json(path: Path, data: dict) -> None:
-    tmp = partial_path(path)
-    tmp.write_text(json.dumps(data, indent=2))
-    tmp.replace(path)  # whole or not at all
+def _write(job: CompareJob, outcomes: dict, folder: Path, wall_time: float) -> dict:
+    common = {"window": list(window_for(job.stop_time)), "stop_time": job.stop_time, "step": STEP,
+              "backend": job.backend, "system": str(job.system), "overrides": job.overrides, "nominal": job.nominal,
+              "wall_time_s": wall_time, "fmu_sha256": next(iter(outcomes.values()))["fmu_sha256"]}
+    per_reference = {}
+    for r in job.reference_list:
+        table = {s: {m: outcomes[r, s, m]["metrics"] for m in MODES} for s in job.scenarios}
+        per_reference[r] = {"reference": r, "scenarios": table, "checks": evaluate_claims(table, r), **common}
+    for r, results in per_reference.items():  # one reference: DIR itself; several: DIR/<reference>/
+        where = folder if job.single else folder / r
+        where.mkdir(exist_ok=True)
+        (where / "results.json").write_text(json.dumps(results, indent=2))
+        write_report(where, results, {(s, m): v["series"] for (rr, s, m), v in outcomes.items() if rr == r})
+    if job.single:
+        return per_reference[job.reference_list[0]]
+    results = {"references": per_reference, **common}
+    (folder / "results.json").write_text(json.dumps(results, indent=2))
+    write_summary(folder, results)
+    return results
 
 
-def _run_all(runs, jobs: int | None, steps_per_run: int, label: str, show_progress: bool) -> dict:
-    """run_one for every (key, args), each in its own process (LocalExecutor),
-    with a progress bar fed by a shared step counter."""
-    global _progress
-    from orchestrator.cosim.errors import CosimError
-    from orchestrator.cosim.executors import LocalExecutor
-
-    jobs = jobs or max(1, min(len(runs), (os.cpu_count() or 1)))
-    counter = mp.get_context("fork").Value("q", 0)
-    _progress = counter  # the runs' processes are forked from here: they inherit it
+def _run_all(ex: Executor, runs, job: CompareJob) -> dict[tuple[str, ...], dict]:
+    """Every run through the executor, with a progress bar of the steps done."""
+    steps_per_run = int(round(job.stop_time / STEP))
     bar = None
-    if show_progress:
+    if job.show_progress:
         from tqdm import tqdm
         # disable=None: a bar on a terminal, none in a log file
-        bar = tqdm(total=steps_per_run * len(runs), unit="step", unit_scale=True, desc=label, dynamic_ncols=True,
-                   disable=None)
+        bar = tqdm(total=steps_per_run * len(runs), unit="step", unit_scale=True,
+                   desc=f"compare {','.join(job.reference_list)}", dynamic_ncols=True, disable=None)
 
-    def tick():
+    def on_progress(steps: int) -> None:
         if bar is not None:
-            bar.n = counter.value
+            bar.n = steps
             bar.refresh()
 
     outcomes: dict[tuple[str, ...], dict] = {}
     try:
-        for k, ok, value in LocalExecutor(jobs).run([(run_one, args) for _, args in runs], tick):
-            if not ok:
+        for outcome in ex.run([task for _, task in runs], on_progress):
+            if not outcome.ok:
                 signals.check()  # stopped by a signal, not failed
-                raise CosimError(f"the {' '.join(runs[k][0])} run failed: {value}")
-            outcomes[runs[k][0]] = value
+                raise CosimError(f"the {' '.join(runs[outcome.index][0])} run {outcome.status}: {outcome.value}")
+            outcomes[runs[outcome.index][0]] = outcome.value
     finally:
-        _progress = None
         if bar is not None:
-            tick()
             bar.close()
     return outcomes
 
 
-__all__ = ["compare", "references_from", "run_one"]
+__all__ = ["compare", "CompareJob", "run_compare", "references_from", "run_one"]

@@ -14,12 +14,14 @@ row of scenario S2, and libcosim's ``parameterSetName`` selects the same sets.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from fmus.models import MODELS
 
-from orchestrator.cosim.errors import UsageError
+from orchestrator.cosim.errors import OutputError, UsageError
 from orchestrator.cosim.master import Connection
+from orchestrator.cosim.outputs import OutputLock, check_writable, check_writable_folder
 from orchestrator.cosim.ssp import ComponentDescription, Connector, ParameterSet, SystemDescription, write_ssp
 
 from .experiment import COMPONENTS, CONNECTIONS, STEP, STOP_TIME, parameter_sets
@@ -55,3 +57,51 @@ def build_system(fmu_dir: str | Path, out: str | Path = "systems/ballscrew.ssp")
             raise UsageError(f"{fmu} is missing; run 'cosim build' first")
         files[f"resources/{identifier}.fmu"] = fmu
     return write_ssp(out, ballscrew_description(), files)
+
+
+@dataclass(frozen=True)
+class BuildTarget:
+    """Where ``cosim build`` puts the FMUs and the system file, checked before anything is built.
+
+    With ``--out DIR`` and no ``--system``, the system goes to DIR too (DIR/ballscrew.ssp):
+    a build of other FMUs (FMI 3.0, standalone) never rewrites the shipped system.
+    """
+
+    fmu_dir: Path
+    system: Path
+    standalone: bool = False
+    fmi_version: int = 2
+
+    @classmethod
+    def check(cls, fmu_dir, system, *, default_dir: str, default_system: str, standalone: bool = False,
+              fmi_version: int = 2) -> "BuildTarget":
+        from fmus.build import FMI_VERSIONS, check_standalone
+
+        out = Path(fmu_dir) if fmu_dir else Path(default_dir)
+        ssp = Path(system) if system else (out / Path(default_system).name if fmu_dir else Path(default_system))
+        check_writable_folder(out, "--out")
+        if ssp.is_dir():
+            raise UsageError(f"--system {ssp} is a folder; give the system file's name, ending in .ssp")
+        if ssp.suffix.lower() != ".ssp":
+            raise UsageError(f"--system {ssp}: the name must end in .ssp")
+        check_writable(ssp, "--system")
+        if fmi_version not in FMI_VERSIONS:
+            raise UsageError(f"--fmi-version {fmi_version}: use {' or '.join(map(str, FMI_VERSIONS))}")
+        if standalone:
+            check_standalone()
+        return cls(out, ssp, standalone, fmi_version)
+
+    def build(self, force: bool = False) -> tuple[list[Path], Path]:
+        """The FMUs, then the system file; one writer at a time for each (their locks).
+        Each FMU and the system file is renamed into place whole: an interrupted or
+        failed build leaves each of them as it was before or new, never half-written."""
+        from fmus.build import build_all
+
+        try:
+            with OutputLock(self.fmu_dir, "--out"), OutputLock(self.system, "--system"):
+                fmus = build_all(self.fmu_dir, force=force, standalone=self.standalone, fmi_version=self.fmi_version)
+                return fmus, build_system(self.fmu_dir, self.system)
+        except OSError as exc:
+            raise OutputError(f"cannot build into {self.fmu_dir} and {self.system}: {exc.strerror or exc}"
+                              f"{' (' + str(exc.filename) + ')' if exc.filename else ''}; every FMU and system "
+                              "file there is whole, as before or new") from None
