@@ -381,6 +381,15 @@ class DaskExecutor(Executor):
                 if not done:
                     time.sleep(0.1)  # a signal (the RAISE phase) ends the sleep at once
                     alive = self._check_workers(alive, len(pending))
+        except signals.Stopped:
+            stop.set()  # the running tasks stop at their next step: their outcomes say interrupted
+            end = time.monotonic() + STOP_GRACE_S
+            while pending and time.monotonic() < end:
+                for future in finished.next_batch(block=False):
+                    pending.discard(future)
+                    yield Outcome(futures[future], *self._result(future))
+                time.sleep(0.05)
+            raise
         finally:
             if pending:
                 stop.set()  # the running tasks stop at their next step

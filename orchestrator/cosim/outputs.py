@@ -129,8 +129,7 @@ class OutputLock:
             raise UsageError(f"cannot write {self.what} {self.target}: {exc.strerror or exc}") from None
         while self._fd is None:
             self._fd = self._try_once()
-        os.ftruncate(self._fd, 0)
-        os.pwrite(self._fd, f"pid {os.getpid()}".encode(), 0)
+        os.pwrite(self._fd, f"pid {os.getpid():<12}".encode(), 0)  # fixed width: no truncate (slow on ext4)
         return self
 
     def _try_once(self) -> int | None:

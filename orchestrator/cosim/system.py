@@ -30,6 +30,7 @@ import numpy as np
 from . import signals
 from .components import Component, ModelComponent
 from .errors import CosimError, OutputError, UsageError
+from .inputs import check_input_file
 from .master import DEFAULT_MAX_STEPS, Connection, Master
 from .outputs import OutputFile, check_writable, meta_path
 from .preview import SystemPreview, check_models, preview
@@ -76,8 +77,7 @@ def values_from_set_files(items: Sequence[str] | None) -> dict[str, Any]:
         if not sep:
             comp, path = Path(text).stem, text
         path = Path(path)
-        if not path.is_file():
-            raise UsageError(f"--set-file {text}: {path} does not exist")
+        check_input_file(path, "--set-file")
         for var, value in read_ssv(path).values.items():
             out[f"{comp}.{var}"] = value
     return out

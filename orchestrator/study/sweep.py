@@ -157,6 +157,7 @@ def check_study(study: Study) -> None:
             if by_name[comp].variables[var].type != "Real" and not study.levels.get(name):
                 raise UsageError(f"--vary {name}: an integer parameter is varied by levels (={name}=a,b,c), not "
                                  "by a range")
+    _check_ends(study, seen, by_name)
     table = study.samples_table()
     for reference in study.references:
         for mode in study.modes:
@@ -173,6 +174,29 @@ def check_study(study: Study) -> None:
                     check_models(seen, start, plan.step)
                 except UsageError as exc:
                     raise UsageError(f"sample {k} ({_text(values)}): {exc}") from None
+
+
+def _check_ends(study: Study, seen, by_name) -> None:
+    """Each varied value at its ends (a range's low and high, every level) against the declared range and,
+    one at a time on the study's first mode and reference, against the model's params record."""
+    from orchestrator.cosim.preview import check_models
+    from orchestrator.cosim.system import RunOptions, check_run
+
+    plan = check_run(study.system, RunOptions(stop_time=study.stop_time, record=RECORD, backend=study.backend,
+                                              overrides=run_values("S1", study.references[0], study.modes[0])),
+                     system=seen)
+    for name, values in study.vary.items():
+        comp, _, var = name.partition(".")
+        if comp not in by_name:
+            raise UsageError(f"--vary {name}: no component {comp!r}; components: {', '.join(by_name)}")
+        by_name[comp].check_names([var], ("parameter", "input"))
+        for value in values:
+            try:
+                by_name[comp].check_value(var, value)
+                check_models(seen, {**plan.start_values, comp: {**plan.start_values.get(comp, {}), var: value}},
+                             plan.step)
+            except UsageError as exc:
+                raise UsageError(f"--vary {name} at {value:g}: {exc}") from None
 
 
 def _text(values: Mapping[str, float]) -> str:

@@ -97,11 +97,16 @@ class BuildTarget:
         failed build leaves each of them as it was before or new, never half-written."""
         from fmus.build import build_all
 
+        made = not self.fmu_dir.exists()
         try:
             with OutputLock(self.fmu_dir, "--out"), OutputLock(self.system, "--system"):
                 fmus = build_all(self.fmu_dir, force=force, standalone=self.standalone, fmi_version=self.fmi_version)
                 return fmus, build_system(self.fmu_dir, self.system)
-        except OSError as exc:
+        except BaseException as exc:
+            if made and self.fmu_dir.is_dir() and not any(self.fmu_dir.iterdir()):
+                self.fmu_dir.rmdir()  # made for this build, which left nothing in it
+            if not isinstance(exc, OSError):
+                raise
             raise OutputError(f"cannot build into {self.fmu_dir} and {self.system}: {exc.strerror or exc}"
                               f"{' (' + str(exc.filename) + ')' if exc.filename else ''}; every FMU and system "
                               "file there is whole, as before or new") from None
