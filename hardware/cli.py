@@ -41,7 +41,7 @@ def check_rig_url(url: str, what: str = "--rig") -> tuple[str, str, dict]:
         if not baud.isdigit() or int(baud) < 1:
             raise UsageError(f"{what} {url}: baud={baud!r} is not a whole number of bit/s (e.g. ?baud=115200)")
         if where not in ("pty", "/pty") and not Path(where).exists():
-            raise UsageError(f"{what} {url}: there is no serial device {where}")
+            raise UsageError(f"{what} {url}: cannot open {where}: there is no such device")
     return scheme, where, query
 
 

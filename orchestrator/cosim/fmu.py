@@ -34,7 +34,6 @@ from .errors import CosimError, FMIError, FMIUsageError, UsageError
 __all__ = ["FMUComponent", "FMU3Component", "FMURefs", "fmi_version", "variables_of", "check_guid"]
 
 log = logging.getLogger(__name__)
-signals.protect(__file__)  # a signal never raises while this module (or fmpy) is calling into an FMU
 
 
 def _protect_fmpy() -> None:
@@ -562,3 +561,8 @@ def check_guid(path, md, name: str, label: str | None = None) -> None:
     if built and token != built:
         raise UsageError(f"{name}: {label or Path(path).name}'s modelDescription has the GUID {token}, but its code was built "
                          f"with {built}: the FMU mixes two builds; rebuild it (cosim build --force)")
+
+
+# a signal never raises inside a callback an FMU's C library makes (ctypes would swallow it)
+signals.protect(FMUComponent._on_log)
+signals.protect(FMU3Component._on_log3)

@@ -177,11 +177,10 @@ class Master:
         unknown = set(start_values) - set(self.by_name)
         if unknown:
             raise UsageError(f"no component {sorted(unknown)[0]!r}; components: {', '.join(self.by_name)}")
-        with signals.deferred(reraise=False):  # FMU calls: a signal is looked at after them
-            for comp in self.components:
-                comp.set_start_values(start_values.get(comp.name, {}))
-            for comp in self.components:
-                comp.initialize(start_time, stop_time)
+        for comp in self.components:  # a signal here stops at once, but never inside an FMU call (signals.py)
+            comp.set_start_values(start_values.get(comp.name, {}))
+        for comp in self.components:
+            comp.initialize(start_time, stop_time)
         signals.check()
         self.time = start_time
 

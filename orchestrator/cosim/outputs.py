@@ -242,7 +242,8 @@ class _Set:
     def publish(self, status: str = "completed", **record: Any) -> dict:
         """Put the set in place: members flushed, the old meta removed, the members renamed,
         the new meta (``status`` and ``record``) last. Returns the meta written."""
-        with signals.deferred():  # whole or not at all: a signal waits for the renames
+        with signals.deferred(reraise=False):  # whole or not at all: a signal waits for the renames (the caller
+            # or the front door then ends with its status)
             moves = list(self._members())
             for temp, _ in moves:
                 _fsync(temp)

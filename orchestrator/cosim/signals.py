@@ -22,10 +22,10 @@ What a signal does depends on the phase the process is in (:func:`mode`):
 In the RAISE phase the exception is never raised while an FMU call is on the stack
 (a pythonfmu slave runs in this interpreter, called back from its C library: an
 exception in its import or its methods becomes fmi2Fatal, or a crash): the code that
-makes FMU calls and the FMUs' own folders are registered (:func:`protect`: the
-master's FMU component, fmpy, each extracted FMU), and when the signal finds one of
-their frames on the stack the raise is put off to a timer that looks again every 10 ms,
-so it happens as soon as the FMU call has returned.
+makes FMU calls and the FMUs' own folders are registered (:func:`protect`: fmpy, each
+extracted FMU, the logger callbacks of the master's FMU component), and when the signal
+finds one of their frames on the stack the raise is put off to a timer that looks again
+every millisecond, so it happens as soon as the FMU call has returned.
 
 Only the first signal raises; later ones are recorded. The command line installs the
 policy first thing (:func:`install`); library use without it gets the DEFER behaviour
@@ -60,26 +60,32 @@ class Stopped(BaseException):
         return EXIT_STATUS.get(self.signum, 130)
 
 
-_protected: list[str] = []  # folders (and files) of code an exception must not be raised in
-RETRY_S = 0.01
+_protected: list[str] = []  # folders of code an exception must not be raised in
+_protected_code: set = set()  # functions (code objects) likewise: callbacks an FMU makes
+RETRY_S = 0.001
 
 
-def protect(path) -> None:
-    """Never raise Stopped while code from ``path`` is on the stack: a file (the module
-    that makes FMU calls) or a folder (a library's, an FMU's extracted files)."""
-    real = os.path.realpath(path)
-    entry = real if os.path.isfile(real) else os.path.join(real, "")
+def protect(what) -> None:
+    """Never raise Stopped while ``what`` is on the stack: a folder of code (a library's,
+    an FMU's extracted files) or a function (a callback the FMU's C library calls)."""
+    code = getattr(what, "__code__", None)
+    if code is not None:
+        _protected_code.add(code)
+        return
+    entry = os.path.join(os.path.realpath(what), "")
     if entry not in _protected:
         _protected.append(entry)
 
 
 def _in_protected(frame) -> bool:
-    if not _protected:
+    if not _protected and not _protected_code:
         return False
     prefixes = tuple(_protected)
     while frame is not None:
-        name = frame.f_code.co_filename
-        if name.startswith(prefixes) or (not name.startswith("<") and os.path.realpath(name).startswith(prefixes)):
+        code = frame.f_code
+        name = code.co_filename
+        if code in _protected_code or name.startswith(prefixes) or (
+                prefixes and not name.startswith("<") and os.path.realpath(name).startswith(prefixes)):
             return True
         frame = frame.f_back
     return False
