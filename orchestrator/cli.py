@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .frontdoor import Command, build_parser as _build_parser, main as _main, positive_float, positive_int, run as _run
-from .frontdoor import seed
+from .frontdoor import jobs, seed
 
 __all__ = ["build_parser", "run", "main", "commands", "DEFAULT_SYSTEM"]
 
@@ -125,7 +125,7 @@ def _add_compare(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/compare", help="output folder (default results/compare)")
     p.add_argument("--system", default=DEFAULT_SYSTEM, help=f"system file (default {DEFAULT_SYSTEM})")
     p.add_argument("--stop-time", type=positive_float, default=40.0, help="seconds per run (default 40)")
-    p.add_argument("--jobs", type=positive_int, help="parallel processes (default: one per core)")
+    p.add_argument("--jobs", type=jobs, help="parallel processes (default: one per core)")
     p.add_argument("--backend", choices=["fmu", "inprocess"], default="fmu")
 
 
@@ -185,7 +185,7 @@ def _add_sweep(p: argparse.ArgumentParser) -> None:
                    help="the study in a file (the same keys); options given on the command line win over it")
     p.add_argument("--out", default="results/sweep", help="output folder (default results/sweep)")
     p.add_argument("--executor", default="local", help="local (default) or dask://HOST:PORT")
-    p.add_argument("--jobs", type=positive_int, help="local processes at once (default: one per core)")
+    p.add_argument("--jobs", type=jobs, help="local processes at once (default: one per core)")
     p.add_argument("--backend", choices=["fmu", "inprocess"], default=None)
 
 

@@ -37,7 +37,7 @@ from .cosim import signals
 from .cosim.errors import CosimError, UsageError
 from .cosim.inputs import SEED_RANGE, check_environment
 
-__all__ = ["Command", "main", "run", "outcome", "positive_float", "positive_int", "seed", "EXIT_USAGE",
+__all__ = ["Command", "main", "run", "outcome", "positive_float", "positive_int", "seed", "jobs", "EXIT_USAGE",
            "EXIT_FAILURE"]
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
@@ -86,6 +86,16 @@ def positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"{text} must be at least 1")
+    return value
+
+
+MAX_JOBS = 256  # local processes at once: each loads its own FMUs (about 100 MB)
+
+
+def jobs(text: str) -> int:
+    value = positive_int(text)
+    if value > MAX_JOBS:
+        raise argparse.ArgumentTypeError(f"{text} processes at once is more than {MAX_JOBS}; give fewer")
     return value
 
 

@@ -262,6 +262,21 @@ def test_build_and_demo_bad_input(tmp_path, fresh_tmp, capsys):
     refused(["identify", "x.ssp", "--seed", "-1"], capsys, "--seed: -1 is not in", fresh_tmp)
 
 
+@pytest.mark.slow
+def test_an_fmi3_build_with_out_leaves_the_shipped_system_alone(tmp_path):
+    """cosim build --fmi-version 3 --out DIR, from a folder whose systems/ballscrew.ssp is the shipped one."""
+    shipped = tmp_path / "systems" / "ballscrew.ssp"
+    shipped.parent.mkdir()
+    shipped.write_bytes(b"the shipped system")
+    r = process(["build", "--fmi-version", "3", "--out", tmp_path / "fmi3"], tmp_path, cwd=tmp_path)
+    _, err = r.communicate(timeout=600)
+    assert r.returncode == 0, err
+    assert shipped.read_bytes() == b"the shipped system"
+    with zipfile.ZipFile(tmp_path / "fmi3" / "ballscrew.ssp") as z, zipfile.ZipFile(
+            z.open("resources/BallScrewPlant.fmu")) as fmu:
+        assert b'fmiVersion="3.0"' in fmu.read("modelDescription.xml")
+
+
 def test_a_build_with_out_puts_the_system_there_too(tmp_path):
     from orchestrator.study.systems import BuildTarget
 
@@ -553,8 +568,11 @@ def test_full_disks_one_line_and_the_previous_results_untouched(system, tmp_path
         _, err = r.communicate(timeout=300)
         assert r.returncode == 1 and "No space left on device" in err and "Traceback" not in err, err
         assert not (disk / "c").exists() and list(disk.iterdir()) == []
-        # demo-plant and build the same way
-        for argv in (["demo-plant", "--stop-time", "60", "--out", disk / "d"], ["build", "--out", disk / "b"]):
+        # shadow, demo-plant and build the same way
+        log = tmp_path / "log.csv"
+        log.write_text('"time","plant.q","plant.u_applied"\n' + "".join(f"{k * 1e-3!r},0.0,0.01\n" for k in range(3000)))
+        for argv in (["shadow", log, "--system", system, "--out", disk / "s"],
+                     ["demo-plant", "--stop-time", "60", "--out", disk / "d"], ["build", "--out", disk / "b"]):
             r = process(argv, tmpdir)
             _, err = r.communicate(timeout=300)
             assert r.returncode == 1 and "No space left on device" in err and "Traceback" not in err, err

@@ -127,8 +127,8 @@ class _CountedProgress(Progress):
 def _child(conn, task: Task, slots, k: int) -> None:
     _die_with_parent()
     signals.reset()
-    if signals.mode() != signals.EXIT:
-        signals.set_mode(signals.RAISE)  # a child works like a command: a signal stops it where it is
+    signals.install()  # a child works like a command (also under library use): a signal stops it where it is,
+    signals.set_mode(signals.RAISE)  # its temporary folders removed on the way out
     try:
         result = (COMPLETED, task.fn(*task.args, progress=_CountedProgress(slots, k), **task.kwargs))
     except signals.Stopped as exc:

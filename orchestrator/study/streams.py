@@ -16,7 +16,7 @@ from .experiment import Metrics
 
 __all__ = ["WindowMetrics", "Decimated", "RunSink", "plot_every"]
 
-MAX_PLOT_POINTS = 20_000  # per series in a figure
+MAX_PLOT_POINTS = 5_000  # per series in a figure (a 40 s run at every 10th step: 4001)
 
 
 def plot_every(rows: int, at_least: int = 10) -> int:
