@@ -114,7 +114,7 @@ RUN = Command("run", "run a system file (.ssp, SSP folder or .ssd) with the mast
 
 # -- compare ----------------------------------------------------------------------------------------
 def _add_compare(p: argparse.ArgumentParser) -> None:
-    from .study.experiment import REFERENCES, SCENARIOS
+    from .study.experiment import REFERENCES, SCENARIOS, STOP_TIME
 
     p.add_argument("--scenario", choices=[*SCENARIOS, "all"], default="all")
     p.add_argument("--reference", choices=[*REFERENCES, "all"], default="R1",
@@ -124,7 +124,8 @@ def _add_compare(p: argparse.ArgumentParser) -> None:
                    help="the nominal model every row but the oracle is told, e.g. results/identify/controller.ssv")
     p.add_argument("--out", default="results/compare", help="output folder (default results/compare)")
     p.add_argument("--system", default=DEFAULT_SYSTEM, help=f"system file (default {DEFAULT_SYSTEM})")
-    p.add_argument("--stop-time", type=positive_float, default=40.0, help="seconds per run (default 40)")
+    p.add_argument("--stop-time", type=positive_float, default=STOP_TIME,
+                   help=f"seconds per run (default {STOP_TIME:g})")
     p.add_argument("--jobs", type=jobs, help="parallel processes (default: one per core)")
     p.add_argument("--backend", choices=["fmu", "inprocess"], default="fmu")
 
@@ -171,6 +172,8 @@ COMPARE = Command("compare", "the paper's comparison: AB, ABFO, ABFORO, oracle p
 
 # -- sweep ------------------------------------------------------------------------------------------
 def _add_sweep(p: argparse.ArgumentParser) -> None:
+    from .study.experiment import STOP_TIME
+
     p.add_argument("system", nargs="?", default=None, help=f"the system file (default {DEFAULT_SYSTEM})")
     p.add_argument("--vary", action="append", metavar="COMP.VAR=LOW:HIGH|a,b,c", help="a varied parameter (repeatable)")
     p.add_argument("--mode", default=None, help="comma-separated modes (default AB,ABFO,ABFORO)")
@@ -180,7 +183,7 @@ def _add_sweep(p: argparse.ArgumentParser) -> None:
     p.add_argument("--samples", type=positive_int, default=None, help="samples (lhs, mc; default 20)")
     p.add_argument("--levels", type=positive_int, default=None, help="grid points per range (default 3)")
     p.add_argument("--seed", type=seed, default=None, help="seed of the design (default 0)")
-    p.add_argument("--stop-time", type=positive_float, default=None, help="seconds per run (default 40)")
+    p.add_argument("--stop-time", type=positive_float, default=None, help=f"seconds per run (default {STOP_TIME:g})")
     p.add_argument("--study", metavar="STUDY.toml",
                    help="the study in a file (the same keys); options given on the command line win over it")
     p.add_argument("--out", default="results/sweep", help="output folder (default results/sweep)")

@@ -224,7 +224,7 @@ def main(parser_factory: Callable[[], argparse.ArgumentParser], argv: list[str] 
 
 def _leave(status: int) -> None:
     # pythonfmu's shared library can abort the interpreter during its own clean-up at
-    # exit (a use-after-free in its finalization). Everything the command writes is
+    # exit (a use-after-free in its finalization; docs/departures.md). Everything the command writes is
     # flushed and closed by now, so leave without the interpreter's finalization: the
     # exit status is then the command's, every time.
     for stream in (sys.stdout, sys.stderr):

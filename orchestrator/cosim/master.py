@@ -182,7 +182,6 @@ class Master:
         for comp in self.components:
             comp.initialize(start_time, stop_time)
         signals.check()
-        self.time = start_time
 
     def schedule(self, record: Sequence[str]) -> Schedule:
         """The phases of one exchange for these recorded "comp.var" names (checked)."""

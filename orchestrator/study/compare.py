@@ -61,7 +61,7 @@ def run_one(system: str, scenario: str, reference: str, mode: str, overrides: di
 class CompareJob:
     """One comparison: which rows, on which system, into which folder.
 
-    ``references``: one of R1-R3 (DIR/results.json in the one-reference shape), or
+    ``references``: one of R1-R3 (DIR/results.json in the shape docs/cli.md gives), or
     ``"all"``, a comma-separated text or a sequence of them: every reference's runs
     share one pool of processes, each reference gets DIR/<reference>/ (results.json,
     report.md, figures) and DIR/results.json holds them all under ``"references"``,
