@@ -32,7 +32,7 @@ run: $(STAMP)
 # longest tests go first (tests/conftest.py), not xdist's reorder by number of tests
 PYTEST = $(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder
 ORDER = $(if $(SEED),--randomly-seed=$(SEED),-p no:randomly)
-FAST = -m "not benchmark and not soak"
+FAST = -m "not benchmark and not soak and not slow"
 
 test: $(STAMP)
 	$(BIN)/cosim build

@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrator.cosim.outputs import sibling
+
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 COSIM = [sys.executable, "-m", "orchestrator"]
@@ -90,7 +92,7 @@ def one_run(system: Path, work: Path, late: bool) -> dict:
         except subprocess.TimeoutExpired:
             rig.kill()
     rows = read_csv(str(out))
-    timing_file = out.with_suffix(".timing.json")  # written when the run completes
+    timing_file = sibling(out, "timing.json")  # written when the run completes
     timing = json.loads(timing_file.read_text()) if timing_file.exists() else {}
     nan = {"p99": float("nan"), "max": float("nan")}
     figures = {"status": r.returncode, "stopped_at_s": float(rows["time"][-1]),

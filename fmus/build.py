@@ -370,6 +370,11 @@ def standalone_record() -> dict:
             "site_packages": site_packages}
 
 
+def check_standalone() -> None:
+    """A BuildError unless a standalone build can be made here (patchelf)."""
+    _patchelf()
+
+
 def _patchelf() -> str:
     candidates = [Path(sysconfig.get_path("scripts")) / "patchelf", Path(sys.executable).parent / "patchelf"]
     found = next((str(p) for p in candidates if p.is_file()), None) or shutil.which("patchelf")
@@ -473,6 +478,7 @@ def build_all(out_dir: str | Path = DIST, force: bool = False, identifiers: Sequ
         raise BuildError(f"FMI version {fmi_version!r} is not one of {', '.join(map(str, FMI_VERSIONS))}")
     record = standalone_record() if standalone else None
     out_dir = Path(out_dir)
+    made = not out_dir.exists()
     out_dir.mkdir(parents=True, exist_ok=True)
     snapshot = Path(tempfile.mkdtemp(prefix="ballscrew_fmu_build_"))
     try:
@@ -506,6 +512,10 @@ def build_all(out_dir: str | Path = DIST, force: bool = False, identifiers: Sequ
                                    build_hash, target, record, library)
                 paths.append(target)
         return paths
+    except BaseException:
+        if made and not any(out_dir.iterdir()):  # a folder this build made and filled with nothing
+            out_dir.rmdir()
+        raise
     finally:
         shutil.rmtree(snapshot, ignore_errors=True)
 

@@ -271,9 +271,10 @@ def check_rig_description(description: SlaveDescription, where: str) -> None:
 
 
 def _dcpx_backend(url: str, where: str) -> DcpBackend:
+    from orchestrator.cosim.inputs import check_input_file
+
     path = Path(where)
-    if not path.is_file():
-        raise UsageError(f"--rig {url}: the slave description {path} does not exist")
+    check_input_file(path, f"--rig {url}: the slave description")  # a regular file of bounded size
     try:
         description = SlaveDescription.read(path)
     except (DcpException, OSError) as exc:

@@ -14,7 +14,6 @@ oracle's true z and T_d).
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import signal
 import sys
@@ -28,10 +27,11 @@ log = logging.getLogger(__name__)
 
 
 @contextlib.contextmanager
-def hil_session(component_name: str, priority: int | None, warn=print, output=None, report=print):
+def hil_session(component_name: str, priority: int | None, warn=print, report=print):
     """Around initialization and stepping: real-time set-up, then the timing report,
-    printed (``report``) and written to ``<output>.timing.json`` on every way out once
-    the rig's clock has run (a failed run's report is the one that explains it)."""
+    printed (``report``) on every way out once the rig's clock has run (a failed run's
+    report is the one that explains it); the run's output set has it as
+    ``<output>.timing.json``."""
     def session(system, step):
         from orchestrator.study.experiment import told_the_truth
 
@@ -43,13 +43,13 @@ def hil_session(component_name: str, priority: int | None, warn=print, output=No
         for conn in system.dropped:
             warn(f"cosim: note: {conn} is not connected: the rig has no "
                  f"{conn.src_var if conn.src == component_name else conn.dst_var}")
-        return _session(rig, priority, warn, output, report)
+        return _session(rig, priority, warn, report)
 
     yield session
 
 
 @contextlib.contextmanager
-def _session(rig, priority, warn, output, report):
+def _session(rig, priority, warn, report):
     from .adapter import format_timing
     from .realtime import RealTime
 
@@ -63,11 +63,8 @@ def _session(rig, priority, warn, output, report):
             rig.backend.safe()  # at once, however the loop ended (close sends it again, then stops the rig)
             extra.update(rig.timing_report())
             extra["realtime"] = {"granted": rt.granted, "refused": rt.warnings}
-            if extra.get("samples"):  # the rig's clock ran: the report says how the run went
-                report(format_timing(extra))
-                path = write_timing(output, extra)
-                if path is not None:
-                    report(f"wrote {path}")
+            if extra.get("samples"):  # the rig's clock ran: the report says how the run went (the
+                report(format_timing(extra))  # run's output set has it as <output>.timing.json)
 
 
 def run_hil(system: str | Path, rig_url: str, *, component: str = "plant", stop_time=None, step=None,
@@ -77,7 +74,8 @@ def run_hil(system: str | Path, rig_url: str, *, component: str = "plant", stop_
 
     The rig URL is checked first (:func:`hardware.backends.open_backend`): bad input is
     one UsageError before anything is loaded. The timing report goes to ``report`` and
-    to ``<output>.timing.json`` on every way out of a run that started.
+    to ``<output>.timing.json`` (with the run's output set) on every way out of a run
+    that recorded something.
     """
     from orchestrator.cosim.system import run_system
 
@@ -89,23 +87,10 @@ def run_hil(system: str | Path, rig_url: str, *, component: str = "plant", stop_
     backend = open_backend(rig_url)
     overrides = {f"{component}.overrun": OVERRUN_POLICIES[overrun], **(overrides or {})}
     period = step if step is not None else backend.period
-    with hil_session(component, priority, warn, output, report) as session:
+    with hil_session(component, priority, warn, report) as session:
         return run_system(system, stop_time=stop_time, step=period, parameter_sets=parameter_sets,
                           overrides=overrides, record=record, output=output, backend="fmu", keep=output is None,
                           replace={component: lambda name: RigComponent(name, backend, period)}, session=session)
-
-
-def write_timing(output: str | Path | None, hardware: dict) -> Path | None:
-    """``<output>.timing.json``: the timing report (nothing without an output or a report)."""
-    if not output or not hardware:
-        return None
-    path = Path(output).with_suffix(".timing.json")
-    try:
-        path.write_text(json.dumps(hardware, indent=2))
-    except OSError as exc:
-        log.error("cannot write %s: %s", path, exc.strerror or exc)
-        return None
-    return path
 
 
 # -- the virtual rig --------------------------------------------------------------------------
@@ -115,10 +100,9 @@ def rig_plant_params(system: str | None, parameter_sets, overrides):
     from fmus.models import ParameterError, PlantParams
 
     values: dict = {}
-    if system is not None:
-        from orchestrator.cosim.ssp import SSPArchive
-        with SSPArchive(system) as desc:
-            values.update(desc.start_values(list(parameter_sets)).get("plant", {}))
+    if system is not None:  # read in place (nothing unpacked)
+        from orchestrator.cosim.ssp import describe_system
+        values.update(describe_system(system).start_values(list(parameter_sets)).get("plant", {}))
     elif parameter_sets:
         raise UsageError("--parameter-set needs --system SYSTEM.ssp (the sets are in the system file)")
     for full, value in (overrides or {}).items():

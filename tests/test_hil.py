@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orchestrator.cosim.outputs import meta_path, sibling
+
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 _RIGS = itertools.count()  # names the rigs' logs
@@ -148,13 +150,13 @@ def test_hil_over_udp_tracks_like_the_simulation(system, rig_factory, tmp_path):
     assert len(result) == 10001
     simulated, _ = run_closed_loop("S1", "R1", "ABFO", stop_time=10.0)
     assert measured_rms(result, 5.0) <= 2.0 * measured_rms(simulated, 5.0)
-    timing = json.loads(out.with_suffix(".timing.json").read_text())
+    timing = json.loads(sibling(out, "timing.json").read_text())
     for key in ("cycle_ms", "lateness_ms"):
         assert set(timing[key]) == {"p50", "p99", "max"} and 0 <= timing[key]["p50"] <= timing[key]["max"]
     assert timing["samples"] == 10000 and "misses" in timing and timing["device_clock"] is True
     assert sum(timing["histogram_ms"]["cycle"]) == 10000
     assert "rig timing:" in r.stdout and "p99" in r.stdout and "missed deadlines" in r.stdout
-    meta = json.loads(out.with_suffix(".meta.json").read_text())
+    meta = json.loads(meta_path(out).read_text())
     assert meta["status"] == "completed" and meta["hardware"]["samples"] == 10000
     assert rig.proc.wait(10) == 0  # --once: the rig leaves after the master deregistered
     assert ends_safe(rig)
@@ -356,8 +358,8 @@ def test_stale_samples_stop_the_run_in_the_safe_state(system, rig_factory, tmp_p
     rows = rig.records()
     assert np.max(np.abs(rows["q_true"] - np.interp(rows["time"], result["time"], result["trajectory.q_d"]))) < 0.01
     # the timing report of a failed run: printed, in meta.json and beside the output
-    assert "rig timing:" in r.stdout and json.loads(out.with_suffix(".timing.json").read_text())["samples"] > 900
-    assert json.loads(out.with_suffix(".meta.json").read_text())["hardware"]["max_newest_age_ms"] > 5.0
+    assert "rig timing:" in r.stdout and json.loads(sibling(out, "timing.json").read_text())["samples"] > 900
+    assert json.loads(meta_path(out).read_text())["hardware"]["max_newest_age_ms"] > 5.0
 
 
 def test_lost_samples_the_run_follows_the_rigs_clock(system, rig_factory, tmp_path):
@@ -375,7 +377,7 @@ def test_lost_samples_the_run_follows_the_rigs_clock(system, rig_factory, tmp_pa
     lost = int(result["plant.lost"][-1])
     assert 3.0 <= result["time"][-1] < 3.0 + 0.011  # at most 10 in a row are lost (max_lost)
     assert 50 <= lost <= 200 and len(result) == 3001 + round((result["time"][-1] - 3.0) * 1e3) - lost
-    meta = json.loads(out.with_suffix(".meta.json").read_text())
+    meta = json.loads(meta_path(out).read_text())
     assert meta["stop_reached"] == pytest.approx(result["time"][-1], abs=1e-9) and meta["hardware"]["lost"] == lost
     assert rig.proc.wait(10) == 0 and ends_safe(rig)
 
@@ -412,8 +414,8 @@ def test_rig_killed_mid_run(system, rig_factory, tmp_path):
     one_line(r.stderr, "stopped answering")
     result = read(out)  # the log up to the fault, readable
     assert 0.9 <= result["time"][-1] <= 1.2
-    assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "failed"
-    assert json.loads(out.with_suffix(".timing.json").read_text())["samples"] >= 900  # the report of the way out
+    assert json.loads(meta_path(out).read_text())["status"] == "failed"
+    assert json.loads(sibling(out, "timing.json").read_text())["samples"] >= 900  # the report of the way out
     assert rig.proc.wait(10) == 17
     # the rig itself recorded up to its death (it could not do more: a crash)
     assert 0.9 <= rig.records()["time"][-1] <= 1.1
@@ -507,8 +509,8 @@ def test_position_limit_stops_in_the_safe_state(system, rig_factory, tmp_path):
     assert np.max(np.abs(result["plant.q"])) <= 0.021
     assert rig.proc.wait(10) == 0 and ends_safe(rig)
     # a failed run's timing report: printed and beside the output, as meta.json's hardware
-    timing = json.loads(out.with_suffix(".timing.json").read_text())
-    assert "rig timing:" in r.stdout and timing == json.loads(out.with_suffix(".meta.json").read_text())["hardware"]
+    timing = json.loads(sibling(out, "timing.json").read_text())
+    assert "rig timing:" in r.stdout and timing == json.loads(meta_path(out).read_text())["hardware"]
     assert timing["samples"] == len(result)  # each recorded sample answered; the one past the limit stopped the run
 
 
@@ -527,9 +529,9 @@ def test_signals_during_a_run(system, rig_factory, tmp_path, sig, status):
     out_text, err = p.communicate(timeout=30)
     assert p.returncode == status, err
     assert "safe state" in err and "Traceback" not in err
-    assert "rig timing:" in out_text and out.with_suffix(".timing.json").is_file()
+    assert "rig timing:" in out_text and sibling(out, "timing.json").is_file()
     assert 0.2 < read(out)["time"][-1] < 19.0
-    assert json.loads(out.with_suffix(".meta.json").read_text())["status"] == "interrupted"
+    assert json.loads(meta_path(out).read_text())["status"] == "interrupted"
     assert rig.proc.wait(10) == 0 and ends_safe(rig)
 
 

@@ -44,7 +44,9 @@ from .sensors import Actuator, ActuatorParams, CounterUnwrapper, Encoder, Encode
 from .velocity import VelocityObserver, VelocityObserverParams
 
 __all__ = ["PlantParams", "VariationParams", "DisturbanceParams", "BallScrewPlant", "Measurement", "PLANT_INTERFACE",
-           "substep", "integrate"]
+           "substep", "integrate", "substep_count", "MAX_SUBSTEPS"]
+
+MAX_SUBSTEPS = 10_000  # per communication step (about 50 ms of sub-steps here)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,7 +118,10 @@ class PlantParams(Params):
     q0: float = param(0.0, "rad", "initial position")
     q_dot0: float = param(0.0, "rad/s", "initial velocity")
     z0: float = param(0.0, "rad", "initial bristle deflection")
-    max_substep: float = param(1e-4, "s", "longest internal integration step", gt=0.0, le=1.0)
+    max_substep: float = param(1e-4, "s", "longest internal integration step", ge=1e-6, le=1.0)
+
+    def check_step(self, dt: float) -> None:
+        substep_count(dt, self.max_substep)
 
     def _check_relations(self) -> None:
         f = self.true_friction(0.0)  # T_s >= T_c after scaling
@@ -179,13 +184,23 @@ def substep(q: float, q_dot: float, z: float, u_a: float, h: float, f: LuGre, J:
     return q + 0.5 * h * (q_dot + v_new), v_new, z_new, T_mid           # 4. position
 
 
+def substep_count(dt: float, max_substep: float) -> int:
+    """Sub-steps of one step of ``dt`` s, each at most ``max_substep`` s: at most
+    MAX_SUBSTEPS (a step then takes milliseconds, never minutes), else ParameterError."""
+    n = max(1, math.ceil(dt / max_substep - 1e-9))
+    if n > MAX_SUBSTEPS:
+        raise ParameterError(f"PlantParams: a step of {dt:g} s with max_substep = {max_substep:g} s is {n} "
+                             f"sub-steps, more than {MAX_SUBSTEPS}; give a shorter step or a longer max_substep")
+    return n
+
+
 def integrate(q: float, q_dot: float, z: float, u_a: float, dt: float, f: LuGre, J: float,
               T_d: float | Callable[[float, float], float] = 0.0, t: float = 0.0,
               max_substep: float = 1e-4) -> tuple[float, float, float, float]:
     """The state (q, q_dot, z) after dt from the given one with u_a held, in sub-steps of
     at most ``max_substep`` (:func:`substep`), and the disturbance impulse over the step
     (N.m.s, the integral of T_d). Arguments as for :func:`substep`; changes nothing."""
-    n = max(1, math.ceil(dt / max_substep - 1e-9))
+    n = substep_count(dt, max_substep)
     h = dt / n
     impulse = 0.0
     for i in range(n):

@@ -79,7 +79,10 @@ def compile_library(fmi_version: int, work: Path, native_dir: Path = HERE) -> tu
     command = [*cc, *CFLAGS, f"-I{work}", f"-I{native_dir}", f"-I{headers}",
                *(str(native_dir / name) for name in SOURCES[fmi_version]), "-o", str(out), *LIBS]
     try:
-        run = subprocess.run(command, capture_output=True, text=True, timeout=300)
+        # the compiler's temporary files in ``work`` too: a build stopped by a signal kills
+        # the compiler (subprocess.run does), and ``work`` goes with the build's snapshot
+        run = subprocess.run(command, capture_output=True, text=True, timeout=300,
+                             env={**os.environ, "TMPDIR": str(work)})
     except OSError as exc:
         raise NativeUnavailable(f"{cc[0]} did not run: {exc}") from None
     if run.returncode != 0 or not out.is_file():

@@ -28,10 +28,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
+from . import signals
 from .components import Component, VariableInfo
 from .errors import CosimError, FMIError, FMIUsageError, UsageError
 
-__all__ = ["FMUComponent", "FMU3Component", "FMURefs", "FmiApi", "FMI2", "FMI3", "fmi_version"]
+__all__ = ["FMUComponent", "FMU3Component", "FMURefs", "FmiApi", "FMI2", "FMI3", "fmi_version", "variables_of",
+           "check_guid"]
 
 log = logging.getLogger(__name__)
 
@@ -164,21 +166,17 @@ class FMUComponent(Component):
                              f"(FMI {md.fmiVersion})")
         self.model_description = md
         self.model_identifier = md.coSimulation.modelIdentifier
-        self.runs_python = _check_guid(self.path, md, name)  # one of ours: its calls need the GIL anyway
+        self.runs_python = check_guid(self.path, md, name)  # one of ours: its calls need the GIL anyway
         # fmpy reads FMI 3.0's canGetAndSetFMUState / canSerializeFMUState into these too
         self.can_get_state = bool(md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate)
-        deps = {u.variable.name: (None if u.dependencies is None else tuple(d.name for d in u.dependencies))
-                for u in md.outputs}
+        self.variables = variables_of(md)
         exchanged = [v for v in md.modelVariables if v.causality != "independent"]
-        self.variables = {
-            v.name: VariableInfo(v.name, v.causality, GENERIC_TYPES.get(v.type, v.type), v.unit or "", _start(v),
-                                 deps.get(v.name), v.description or "")
-            for v in exchanged
-        }
         self._vr = {v.name: v.valueReference for v in exchanged}
         self._types = {v.name: GENERIC_TYPES.get(v.type, v.type) for v in exchanged}
+        _protect_fmpy()
         try:
             self._dir = Path(tempfile.mkdtemp(prefix=f"fmu_{self.model_identifier}_"))
+            signals.protect(self._dir)  # no exception from a signal inside this FMU's own Python code
             self._open(md)
         except BaseException:
             self.close()
@@ -497,10 +495,34 @@ def _start(v) -> Any:
     return v.start
 
 
-def _check_guid(path: Path, md, name: str) -> bool:
+def variables_of(md) -> dict[str, VariableInfo]:
+    """The variables a master exchanges (all but FMI 3.0's ``time``), as the master names
+    them, with their declared output dependencies and ranges, from a model description."""
+    deps = {u.variable.name: (None if u.dependencies is None else tuple(d.name for d in u.dependencies))
+            for u in md.outputs}
+    return {v.name: VariableInfo(v.name, v.causality, GENERIC_TYPES.get(v.type, v.type), v.unit or "", _start(v),
+                                 deps.get(v.name), v.description or "", _bound(getattr(v, "min", None)),
+                                 _bound(getattr(v, "max", None)))
+            for v in md.modelVariables if v.causality != "independent"}
+
+
+def _bound(text) -> float | None:
+    try:
+        return None if text is None else float(text)
+    except (TypeError, ValueError):
+        return None
+
+
+def _protect_fmpy() -> None:
+    import fmpy
+
+    signals.protect(Path(fmpy.__file__).parent)
+
+
+def check_guid(path, md, name: str, label: str | None = None) -> bool:
     """Our FMUs record the GUID their code was built with: a modelDescription that does not
     match it belongs to another build (an archive put together from two). True for one of
-    ours (it runs Python)."""
+    ours (it runs Python). ``path``: the FMU file or a file object of it (``label`` names it)."""
     import json
     import zipfile
 
@@ -511,6 +533,11 @@ def _check_guid(path: Path, md, name: str) -> bool:
         return False  # not one of ours: nothing recorded to check against
     token = md.guid if md.fmiVersion.startswith("2") else getattr(md, "instantiationToken", md.guid)
     if built and token != built:
-        raise UsageError(f"{name}: {path.name}'s modelDescription has the GUID {token}, but its code was built "
+        raise UsageError(f"{name}: {label or Path(path).name}'s modelDescription has the GUID {token}, but its code was built "
                          f"with {built}: the FMU mixes two builds; rebuild it (cosim build --force)")
     return True
+
+
+# a signal never raises inside a callback an FMU's C library makes (ctypes would swallow it)
+signals.protect(FMUComponent._on_log)
+signals.protect(FMU3Component._on_log3)
