@@ -92,6 +92,37 @@ def test_a_signal_at_a_random_moment(system, tmp_path, sig, status):
     assert early <= TRIALS // 4, early  # the delays are 0.05-1 s: most signals reach the policy
 
 
+# -- the policy's own rule: one signal raises, once --------------------------------------------------
+ONE_RAISE = """
+import os, signal, sys
+from orchestrator.cosim import signals
+signals.install()
+signals.set_mode(signals.RAISE)
+with signals.deferred(reraise=sys.argv[1] == "reraise"):
+    os.kill(os.getpid(), signal.SIGINT)  # a run that returns interrupted: the stop is reported
+print("returned", signals.requested() == signal.SIGINT, flush=True)
+try:
+    os.kill(os.getpid(), signal.SIGINT)  # the same signal passed on again (a parent stopping its workers)
+    print("clean-up ran to its end", flush=True)
+except signals.Stopped:
+    print("raised in the clean-up", flush=True)
+"""
+
+
+@pytest.mark.parametrize("reraise, expected", [
+    ("quiet", ["returned True", "clean-up ran to its end"]),  # the block's report was the one stop
+    ("reraise", []),  # leaving the block raises the recorded signal: nothing after it runs
+])
+def test_a_stop_reported_by_a_run_is_the_one_raise(reraise, expected):
+    # a compare worker's run returned interrupted, then its parent passed the signal on
+    # again while the worker removed its extracted system: a second raise there left the
+    # folder half removed (tests above, in about half of the trials)
+    r = subprocess.run([sys.executable, "-c", ONE_RAISE, reraise], env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.stdout.split("\n")[:-1] == expected, r.stdout + r.stderr
+    assert ("Stopped" in r.stderr) == (reraise == "reraise"), r.stderr
+
+
 # -- 3: compare: workers die with their parent -------------------------------------------------------
 @pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_compare_stops_with_its_workers(system, tmp_path, sig, status):

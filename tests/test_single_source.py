@@ -76,7 +76,12 @@ with SSPArchive(ssp) as desc:
 from orchestrator.cli import build_parser
 parser = build_parser()
 commands = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction").choices
-cli = {name: {"stop_time": commands[name]._option_string_actions["--stop-time"].default}
+def _default(action):
+    """An option's default: argparse's, or (None: the study's own, as sweep's) the one its help states."""
+    import re
+    found = re.search(r"default ([0-9.eE+-]+)", action.help or "")
+    return action.default if action.default is not None else float(found.group(1)) if found else None
+cli = {name: {"stop_time": _default(commands[name]._option_string_actions["--stop-time"])}
        for name in ("compare", "sweep")}
 cli["compare"]["scenarios"] = list(commands["compare"]._option_string_actions["--scenario"].choices)
 

@@ -163,6 +163,11 @@ def deferred(reraise: bool = True):
         yield
     finally:
         _state["mode"] = old
+        if not reraise and _state["signal"] is not None:
+            # the block reported the stop itself (a run returned interrupted): it counts as
+            # the one raise, so a later signal (a parent passing it on again) cannot raise
+            # in the clean-up that follows (a temporary folder half removed)
+            _state["raised"] = True
     if reraise and old == RAISE and _state["signal"] is not None and not _state["raised"]:
         _state["raised"] = True
         raise Stopped(_state["signal"])
