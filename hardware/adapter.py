@@ -107,6 +107,7 @@ class TimingMonitor:
         self.consecutive = 0
         self.skipped = 0         # samples dropped by the hold policy
         self._offset: int | None = None  # host ns - rig ns at the earliest arrival
+        self.tap = None          # the live scope's: each sample's timing once its command went out
 
     def arrival(self, s: Sample) -> None:
         offset = s.arrival_ns - s.rig_time_ns
@@ -120,6 +121,8 @@ class TimingMonitor:
     def sent(self, arrival_ns: int, now_ns: int) -> None:
         self.cycle[self.n] = (now_ns - arrival_ns) * 1e-9
         self.n += 1
+        if self.tap is not None:
+            self.tap.sample(self.lateness[self.n - 1], self.cycle[self.n - 1], self.misses)
 
     def report(self) -> dict:
         """p50/p99/max of cycle time and lateness (ms), a histogram, misses and losses."""
@@ -328,15 +331,17 @@ class RigComponent(ModelComponent):
     """The rig as a master component: a ModelInstance of BallScrewRig on a backend,
     sampled every ``step`` seconds (the system's communication step)."""
 
-    def __init__(self, name: str, backend: RigBackend, step: float):
+    def __init__(self, name: str, backend: RigBackend, step: float, tap=None):
         self.backend = backend
         self.step = step
+        self.tap = tap  # the live scope's (orchestrator.scope), or None
         super().__init__(name, BallScrewRig)
         self.instance = ModelInstance(BallScrewRig, factory=BallScrewRig.factory(backend))
 
     def initialize(self, start_time: float, stop_time: float | None) -> None:
         super().initialize(start_time, stop_time)
         self.instance.model.open(self.step)
+        self.instance.model.timing.tap = self.tap
 
     def timing_report(self) -> dict:
         return self.instance.model.timing_report() if self.instance.model is not None else {}

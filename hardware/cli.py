@@ -12,15 +12,18 @@ DEFAULT_LISTEN = "udp://127.0.0.1:8090"
 
 def _cmd_hil(args: argparse.Namespace) -> int:
     from orchestrator.cosim.system import exit_status, overrides_from
+    from orchestrator.scope.cli import scope_for
 
     from .adapter import format_timing
     from .hil import run_hil, write_timing
 
     record = args.record.split(",") if args.record else None
-    result, info = run_hil(args.system, args.rig, component=args.component, stop_time=args.stop_time, step=args.step,
-                           parameter_sets=args.parameter_set or [], overrides=overrides_from(args.set),
-                           output=args.output, record=record, overrun=args.overrun, priority=args.priority or None,
-                           warn=lambda line: print(line, file=sys.stderr))
+    with scope_for(args, "hil") as tap:
+        result, info = run_hil(args.system, args.rig, component=args.component, stop_time=args.stop_time,
+                               step=args.step, parameter_sets=args.parameter_set or [],
+                               overrides=overrides_from(args.set), output=args.output, record=record,
+                               overrun=args.overrun, priority=args.priority or None,
+                               warn=lambda line: print(line, file=sys.stderr), tap=tap)
     print(f"{info['status']}: {info['steps']} steps of {info['step']:g} s on the rig at {args.rig} "
           f"in {info['wall_time_s']:.2f} s wall")
     if info.get("hardware"):
@@ -94,6 +97,8 @@ def add_commands(sub, positive_float, default_system: str) -> None:
                         "or stop in the safe state (abort)")
     p.add_argument("--priority", type=_nonnegative_int, default=50,
                    help="SCHED_FIFO priority when permitted (0: none; default 50)")
+    from orchestrator.scope.cli import add_scope_options
+    add_scope_options(p)
     p.set_defaults(func=_cmd_hil)
 
     p = sub.add_parser("rig", help="the virtual rig: the plant model behind a DCP slave, on its own clock")

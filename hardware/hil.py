@@ -61,8 +61,9 @@ def _session(rig, priority, warn):
 
 def run_hil(system: str | Path, rig_url: str, *, component: str = "plant", stop_time=None, step=None,
             parameter_sets=(), overrides=None, output=None, record=None, overrun: str = "warn",
-            priority: int | None = 50, warn=print):
-    """Run a system with the rig in place of ``component``; returns (result, info)."""
+            priority: int | None = 50, warn=print, tap=None):
+    """Run a system with the rig in place of ``component``; returns (result, info).
+    ``tap``: the live scope's (orchestrator.scope): the rows, and every sample's timing."""
     from orchestrator.cosim.system import run_system
 
     from .adapter import OVERRUN_POLICIES, RigComponent
@@ -76,7 +77,8 @@ def run_hil(system: str | Path, rig_url: str, *, component: str = "plant", stop_
     with hil_session(component, priority, warn) as session:
         return run_system(system, stop_time=stop_time, step=period, parameter_sets=parameter_sets,
                           overrides=overrides, record=record, output=output, backend="fmu", keep=output is None,
-                          replace={component: lambda name: RigComponent(name, backend, period)}, session=session)
+                          replace={component: lambda name: RigComponent(name, backend, period, tap)}, session=session,
+                          tap=tap)
 
 
 def write_timing(output: str | Path, info: dict) -> Path | None:

@@ -39,14 +39,16 @@ def _cmd_build(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from .cosim.realtime import format_report
     from .cosim.system import exit_status, overrides_from, run_system, values_from_set_files
+    from .scope.cli import scope_for
 
     record = args.record.split(",") if args.record else None
-    result, info = run_system(
-        args.system, stop_time=args.stop_time, step=args.step, algorithm=args.algorithm,
-        parameter_sets=args.parameter_set or [],
-        overrides={**values_from_set_files(args.set_file), **overrides_from(args.set)}, record=record,
-        output=args.output, realtime=args.realtime, backend=args.backend, keep=False, max_steps=args.max_steps,
-    )
+    with scope_for(args, "run") as tap:
+        result, info = run_system(
+            args.system, stop_time=args.stop_time, step=args.step, algorithm=args.algorithm,
+            parameter_sets=args.parameter_set or [],
+            overrides={**values_from_set_files(args.set_file), **overrides_from(args.set)}, record=record,
+            output=args.output, realtime=args.realtime, backend=args.backend, keep=False, max_steps=args.max_steps,
+            tap=tap)
     print(f"{info['status']}: {info['steps']} steps of {info['step']:g} s in {info['wall_time_s']:.2f} s wall "
           f"({info['algorithm']}, {info['backend']})")
     if info.get("realtime"):
@@ -113,6 +115,8 @@ def _positive_int(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from hardware.cli import add_commands
 
+    from .scope.cli import add_scope_command
+
     parser = _Parser(
         prog="cosim",
         description="Ball-screw friction control as FMI co-simulation: build FMUs, run systems, "
@@ -124,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_compare(sub)
     _add_sweep(sub)
     add_commands(sub, _positive_float, DEFAULT_SYSTEM)
+    add_scope_command(sub)
     from .identify.cli import add_arguments, main_identify
 
     p = sub.add_parser("identify", help="identify the LuGre friction of the plant (or a rig): the controller's "
@@ -150,6 +155,8 @@ def _add_build(sub) -> None:
 
 
 def _add_run(sub) -> None:
+    from .scope.cli import add_scope_options
+
     p = sub.add_parser("run", help="run a system file (.ssp, SSP folder or .ssd) with the master")
     p.add_argument("system", help="the system file")
     p.add_argument("--stop-time", type=_positive_float, help="seconds (default: the system's DefaultExperiment)")
@@ -170,6 +177,7 @@ def _add_run(sub) -> None:
                    help="run the FMUs (default) or the same models in process")
     p.add_argument("--max-steps", type=_positive_int, default=10**9,
                    help="refuse longer runs (default 1e9 steps, about a day)")
+    add_scope_options(p)
     p.set_defaults(func=_cmd_run)
 
 

@@ -215,7 +215,7 @@ class Master:
 
     def run(self, start_time: float, stop_time: float, record: Sequence[str] | None = None,
             csv_path=None, progress: Callable[[float], None] | None = None,
-            pacer=None, keep: bool = True) -> tuple[np.ndarray, RunStats]:
+            pacer=None, keep: bool = True, tap=None) -> tuple[np.ndarray, RunStats]:
         """Step from start_time to stop_time (after :meth:`initialize`).
 
         ``record``: "comp.var" names (default: every output). ``keep=False`` with a
@@ -233,13 +233,15 @@ class Master:
             recorder = Recorder(names, csv_path, keep=keep)
         except OSError as exc:
             raise UsageError(f"cannot write {csv_path}: {exc.strerror or exc}") from None
+        if tap is not None:
+            tap.begin(names, start_time, stop_time, self.step)
         stats = RunStats()
         failure: CosimError | None = None
         t0 = _time.perf_counter()
         clock = {"t": start_time}
         try:
             with signals.scope():
-                self._loop(start_time, n, schedule, recorder, stats, clock, progress, pacer)
+                self._loop(start_time, n, schedule, recorder, stats, clock, progress, pacer, tap)
         except signals.Stopped as exc:  # a safe point outside the loop's own check (the pacer's sleep)
             stats.interrupted, stats.signal = True, exc.signum
         except KeyboardInterrupt:
@@ -286,7 +288,7 @@ class Master:
                              f"{self.step:g} s steps; choose a stop time that is")
         return n
 
-    def _loop(self, start_time, n, schedule, recorder, stats, clock, progress, pacer) -> None:
+    def _loop(self, start_time, n, schedule, recorder, stats, clock, progress, pacer, tap=None) -> None:
         """The n steps: exchange and record at t_k, then every do_step; the last point without a step."""
         h = self.step
         if pacer is not None:
@@ -299,7 +301,10 @@ class Master:
             t = clock["t"] = start_time + k * h
             if pacer is not None:
                 pacer.wait(t)  # the step starts (and samples) at its deadline
-            recorder.append(t, self.exchange(schedule))
+            values = self.exchange(schedule)
+            recorder.append(t, values)
+            if tap is not None:
+                tap.row(t, values)
             for comp in self.components:
                 comp.do_step(t, h)
             recorder.maybe_flush()  # after the step's calls: in a rig's cycle, after the command went out
@@ -309,7 +314,10 @@ class Master:
             if not k & 255:
                 watch.look(k + 1)
         t = clock["t"] = start_time + n * h
-        recorder.append(t, self.exchange(schedule))
+        values = self.exchange(schedule)
+        recorder.append(t, values)
+        if tap is not None:
+            tap.row(t, values)
 
     def close(self) -> None:
         for comp in self.components:

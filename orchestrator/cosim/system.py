@@ -196,7 +196,7 @@ def run_system(path: str | Path, *, stop_time: float | None = None, step: float 
                overrides: dict[str, float] | None = None, record: Sequence[str] | None = None,
                output: str | Path | None = None, realtime: float | None = None,
                backend: str = "fmu", progress=None, replace=None, session=None, keep: bool = True,
-               max_steps: int = DEFAULT_MAX_STEPS):
+               max_steps: int = DEFAULT_MAX_STEPS, tap=None):
     """Run a system file with the fmpy-based master; returns (result, info).
 
     ``output``: a CSV (streamed to ``<output>.partial``, renamed to ``<output>`` when the
@@ -208,7 +208,8 @@ def run_system(path: str | Path, *, stop_time: float | None = None, step: float 
     ``replace``: see :func:`open_system`. ``session(system, step)``: a context manager
     entered around initialization and stepping (the hardware adapter's real-time set-up
     and timing report); the dict it yields goes to ``info["hardware"]``. ``max_steps``:
-    a longer run is refused before it starts, with its estimate.
+    a longer run is refused before it starts, with its estimate. ``tap``: see
+    :meth:`Master.run` (the live scope).
     """
     out = Path(output) if output is not None else None
     if out is not None:
@@ -218,7 +219,7 @@ def run_system(path: str | Path, *, stop_time: float | None = None, step: float 
     with OutputLock(out) if out is not None else contextlib.nullcontext():
         try:
             return _run(path, stop_time, step, algorithm, parameter_sets, overrides, record, out, realtime,
-                        backend, progress, replace, session, keep, max_steps)
+                        backend, progress, replace, session, keep, max_steps, tap)
         except signals.Stopped as exc:  # while loading or initializing: nothing recorded
             if out is not None:
                 _write_json(out.with_suffix(".meta.json"), {"system": str(path), "status": "interrupted",
@@ -250,7 +251,7 @@ def _has_rows(csv: Path) -> bool:
 
 
 def _run(path, stop_time, step, algorithm, parameter_sets, overrides, record, out, realtime, backend, progress,
-         replace, session, keep, max_steps):
+         replace, session, keep, max_steps, tap=None):
     mat = out is not None and out.suffix.lower() == ".mat"
     with open_system(path, backend, parameter_sets, overrides, replace) as system:
         desc = system.description
@@ -270,7 +271,7 @@ def _run(path, stop_time, step, algorithm, parameter_sets, overrides, record, ou
             try:
                 result, stats = master.run(desc.start_time, stop, record,
                                            csv_path=None if mat or out is None else partial_path(out),
-                                           progress=progress, pacer=pacer, keep=keep or mat)
+                                           progress=progress, pacer=pacer, keep=keep or mat, tap=tap)
             except BaseException as exc:
                 failure = exc
                 stats = getattr(exc, "stats", None)

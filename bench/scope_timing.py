@@ -1,0 +1,155 @@
+"""Does the live scope cost the HIL loop its deadlines? ``cosim hil`` at 1 kHz against the
+virtual rig (``cosim rig`` in its own process, DCP over UDP on loopback), three ways:
+
+- ``none``: no ``--scope``;
+- ``scope``: ``--scope 0`` with no page open (the tap and the server process only);
+- ``pages``: ``--scope 0`` with two pages open in headless chromium (Debian's, driven by
+  playwright), drawing at their own pace for the whole run.
+
+Each run's lateness and missed deadlines are read from its own log (``plant.lateness``,
+``plant.misses``) over the same window of run time (from ``--from`` s, after the pages
+connected, to the end), plus the whole run's report (``hil.timing.json``). The three
+ways take turns, ``--repeats`` times, so a change of the machine's load falls on all of
+them; the table gives the median of each and the ratio to ``none``. The load average is
+printed before and after: the machine is shared.
+
+    .venv/bin/python bench/scope_timing.py [--repeats 5] [--stop-time 10] [--priority 50]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import select
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+WAYS = ("none", "scope", "pages")
+
+
+def free_port(kind=socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_rig(tmp: Path) -> tuple[subprocess.Popen, str]:
+    listen = f"udp://127.0.0.1:{free_port()}"
+    rig = subprocess.Popen([sys.executable, "-m", "orchestrator", "rig", "--listen", listen, "--once"], cwd=ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    ready, _, _ = select.select([rig.stdout], [], [], 30)
+    if not ready or "listening on" not in rig.stdout.readline():
+        raise SystemExit("the virtual rig did not start")
+    return rig, listen
+
+
+def run_once(way: str, args, tmp: Path, browser) -> dict:
+    rig, url = start_rig(tmp)
+    out = tmp / f"hil_{way}.csv"
+    cmd = [sys.executable, "-m", "orchestrator", "hil", str(args.system), "--rig", url, "--parameter-set", "ABFO",
+           "--stop-time", str(args.stop_time), "--output", str(out), "--priority", str(args.priority)]
+    if way != "none":
+        cmd += ["--scope", "0"]
+    hil = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    pages, ready_at = [], None
+    try:
+        if way != "none":
+            line = hil.stdout.readline()
+            page_url = re.search(r"http://\S+", line).group(0)
+            if way == "pages":
+                pages, ready_at = open_pages(browser, page_url, 2)
+        hil.communicate(timeout=args.stop_time + 120)
+    finally:
+        for context in pages:
+            context.close()
+        rig.wait(30)
+    return measure(out, args.start) | {"way": way, "exit": hil.returncode, "pages_ready_at": ready_at}
+
+
+def open_pages(browser, url: str, n: int):
+    contexts = [browser.new_context(viewport={"width": 1280, "height": 900}) for _ in range(n)]
+    pages = [c.new_page() for c in contexts]
+    for p in pages:
+        p.goto(url)
+    for p in pages:
+        p.wait_for_function("() => window.scope && window.scope.ready", timeout=60000)
+    t = [p.evaluate("() => window.scope.state.status && window.scope.state.status.t") for p in pages]
+    return contexts, max((x or 0.0) for x in t)
+
+
+def measure(csv: Path, start: float) -> dict:
+    from fmpy.util import read_csv
+
+    log = read_csv(str(csv))
+    sel = log["time"] >= start
+    late = log["plant.lateness"][sel] * 1e3
+    misses = log["plant.misses"]
+    timing = json.loads(csv.with_suffix(".timing.json").read_text())
+    return {"p99_ms": float(np.percentile(late, 99)), "p50_ms": float(np.percentile(late, 50)),
+            "max_ms": float(late.max()), "misses": int(misses[-1] - misses[sel][0]),
+            "run_p99_ms": timing["lateness_ms"]["p99"], "run_misses": timing["misses"],
+            "cycle_p99_ms": timing["cycle_ms"]["p99"], "lost": timing.get("lost", 0)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--stop-time", type=float, default=10.0)
+    ap.add_argument("--start", type=float, default=2.0, help="measure from this run time on (s)")
+    ap.add_argument("--priority", type=int, default=50, help="cosim hil --priority (0: no SCHED_FIFO)")
+    ap.add_argument("--system", default=str(ROOT / "systems" / "ballscrew.ssp"))
+    ap.add_argument("--json", help="write the runs and the medians here")
+    args = ap.parse_args()
+    from playwright.sync_api import sync_playwright
+
+    load0 = os.getloadavg()
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        for r in range(args.repeats):
+            for way in WAYS[r % 3:] + WAYS[:r % 3]:  # the order turns, so drift in the load falls on all
+                res = run_once(way, args, Path(tmp), browser)
+                runs.append(res)
+                print(f"  repeat {r + 1} {way:5s}: p99 {res['p99_ms']:.3f} ms, max {res['max_ms']:.2f} ms, "
+                      f"misses {res['misses']} (whole run: p99 {res['run_p99_ms']:.3f} ms, {res['run_misses']} "
+                      f"misses), exit {res['exit']}", flush=True)
+        browser.close()
+    report(runs, args, load0, os.getloadavg())
+
+
+def report(runs, args, load0, load1) -> None:
+    med = {w: {k: statistics.median(r[k] for r in runs if r["way"] == w)
+               for k in ("p99_ms", "p50_ms", "max_ms", "misses", "run_p99_ms", "run_misses", "cycle_p99_ms")}
+           for w in WAYS}
+    print(f"\ncosim hil at 1 kHz, {args.stop_time:g} s, {args.repeats} repeats, priority {args.priority}; "
+          f"lateness over t >= {args.start:g} s; load average {load0[0]:.2f} before, {load1[0]:.2f} after "
+          f"({os.cpu_count()} cores, shared)")
+    print(f"{'':6s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'misses':>7s} {'p99/none':>9s}  "
+          f"{'run p99':>8s} {'run misses':>10s} {'cycle p99':>9s}")
+    for w in WAYS:
+        m = med[w]
+        print(f"{w:6s} {m['p50_ms']:8.3f} {m['p99_ms']:8.3f} {m['max_ms']:8.2f} {m['misses']:7g} "
+              f"{m['p99_ms'] / med['none']['p99_ms']:9.3f}  {m['run_p99_ms']:8.3f} {m['run_misses']:10g} "
+              f"{m['cycle_p99_ms']:9.3f}")
+    ok = med["pages"]["p99_ms"] <= 1.10 * med["none"]["p99_ms"] and med["pages"]["misses"] <= med["none"]["misses"]
+    print(f"\ntwo pages against none: p99 x{med['pages']['p99_ms'] / med['none']['p99_ms']:.3f}, misses "
+          f"{med['pages']['misses']:g} against {med['none']['misses']:g}: "
+          + ("within 10 % and no extra misses" if ok else "NOT within the target"))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"runs": runs, "medians": med, "load": [load0, load1]}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
