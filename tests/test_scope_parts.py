@@ -144,19 +144,22 @@ def test_lateness_statistics_are_those_of_every_sample():
 
 
 # -- recorded runs ------------------------------------------------------------------------------
-def test_envelope_is_each_buckets_min_and_max_in_their_order():
+def test_envelope_keeps_the_rows_of_each_buckets_extremes():
     rng = np.random.default_rng(3)
     n = 10_007
     block = np.column_stack([np.arange(n) * 1e-3, np.cumsum(rng.normal(size=n)), rng.normal(size=n)])
-    out = _envelope(block, 100, [])
+    block[5000, 2] = 50.0  # a spike
+    out = _envelope(block, 100)
+    assert len(out) <= 100 * 5 + 1 and (np.diff(out[:, 0]) > 0).all()
+    kept = {row[0]: row for row in block}
+    assert all(np.array_equal(kept[r[0]], r) for r in out)  # every point is a recorded row
     size = -(-n // 100)
-    for b, start in enumerate(range(0, n, size)):
+    for start in range(0, n, size):
         seg = block[start:start + size]
-        assert out[2 * b, 0] == seg[0, 0] and out[2 * b + 1, 0] == seg[-1, 0]
+        mine = out[(out[:, 0] >= seg[0, 0]) & (out[:, 0] <= seg[-1, 0])]
         for c in (1, 2):
-            lo, hi = seg[:, c].argmin(), seg[:, c].argmax()
-            assert (out[2 * b, c], out[2 * b + 1, c]) == ((seg[lo, c], seg[hi, c]) if lo <= hi else
-                                                          (seg[hi, c], seg[lo, c]))
+            assert mine[:, c].min() == seg[:, c].min() and mine[:, c].max() == seg[:, c].max()
+    assert out[:, 2].max() == 50.0 and out[0, 0] == 0.0 and out[-1, 0] == block[-1, 0]
 
 
 def _csv(path: Path, text: str) -> Path:

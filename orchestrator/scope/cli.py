@@ -54,8 +54,8 @@ def _cmd_scope(args: argparse.Namespace) -> int:
     from .views import VIEWS, rig_conventions
 
     check_page()
-    runs = load_runs(args.runs)
     address = bind(args.port, remote=args.remote, option="--port", remote_flag="--remote")
+    runs = load_runs(args.runs)
     conventions = rig_conventions()
     described = [r.describe(conventions["histogram_edges_ms"]) for r in runs]
     state = {"security": Security(address.port, address.token), "runs": runs,

@@ -3,9 +3,10 @@ first, one row per communication point), as ``cosim run``, ``cosim hil`` and ``c
 shadow`` write them, or every such CSV in a results folder.
 
 The page asks for a time range of chosen columns at about the resolution it can draw
-(:meth:`Run.window`): a range with few enough rows comes whole, a longer one as each
-column's minimum and maximum per bucket (the envelope a plot of every row would show,
-so a spike is never lost by zooming out).
+(:meth:`Run.window`): a range with few enough rows comes whole, a longer one as the rows
+that hold each column's minimum and maximum per bucket (every point is a recorded row,
+and the envelope is the one a plot of every row would show: a spike is never lost by
+zooming out).
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import numpy as np
 
 from orchestrator.cosim.errors import UsageError
 
-from .views import decimation_modes, derive
+from .views import derive
 
 __all__ = ["Run", "load_runs", "read_run", "MAX_RUNS"]
 
@@ -54,7 +55,8 @@ class Run:
 
     def window(self, names: list[str], t0: float, t1: float, points: int) -> dict:
         """Columns ``names`` over [t0, t1] (with the rows just outside, so lines reach the
-        edges): whole when there are at most ``points`` rows, else min and max per bucket."""
+        edges): whole when there are at most ``points`` rows, else the rows of each
+        column's min and max per bucket (at most about ``points`` rows)."""
         index = {n: i for i, n in enumerate(self.columns)}
         cols = [index[n] for n in dict.fromkeys(names) if n in index]
         t = self.data[:, 0]
@@ -63,41 +65,27 @@ class Run:
         block = self.data[i0:i1][:, [0, *cols]]
         points = max(16, min(int(points), 20000))
         if len(block) > points:
-            block = _envelope(block, points // 2, [1 + cols.index(i) for i in _ored(self.columns, cols)])
+            block = _envelope(block, max(1, points // (2 * max(1, len(cols)) + 1)))
         return {"time": _json(block[:, 0]), "cols": {self.columns[c]: _json(block[:, 1 + k])
                                                      for k, c in enumerate(cols)}, "whole": len(block) == i1 - i0}
 
 
-def _ored(columns: list[str], cols: list[int]) -> list[int]:
-    return [c for c in cols if c in decimation_modes(columns)[1]]
-
-
-def _envelope(block: np.ndarray, buckets: int, ored: list[int]) -> np.ndarray:
-    """Two rows per bucket, at its first and its last time: each column's min and max in
-    the order they occur (bit columns: the or over the bucket, at both)."""
+def _envelope(block: np.ndarray, buckets: int) -> np.ndarray:
+    """The rows that hold each column's minimum and maximum in each of ``buckets`` equal
+    spans, in time order: every point drawn is a recorded row, and the lines drawn through
+    them reach every extreme a plot of all rows would."""
     size = max(1, -(-len(block) // buckets))
-    whole = len(block) // size * size
-    out = [_bucket_rows(block[:whole].reshape(-1, size, block.shape[1]), ored)]
-    if whole < len(block):
-        out.append(_bucket_rows(block[whole:][None], ored))
-    return np.concatenate(out)
-
-
-def _bucket_rows(blocks: np.ndarray, ored: list[int]) -> np.ndarray:
-    """(buckets, rows, columns) -> (2 buckets, columns)."""
-    n, _, width = blocks.shape
-    values = np.where(np.isfinite(blocks[:, :, 1:]), blocks[:, :, 1:], np.nan)
-    lo = np.where(np.isnan(values), np.inf, values).argmin(axis=1)
-    hi = np.where(np.isnan(values), -np.inf, values).argmax(axis=1)
-    b, c = np.arange(n)[:, None], np.arange(width - 1)[None, :]
-    out = np.empty((2 * n, width))
-    out[0::2, 0], out[1::2, 0] = blocks[:, 0, 0], blocks[:, -1, 0]
-    out[0::2, 1:] = values[b, np.minimum(lo, hi), c]
-    out[1::2, 1:] = values[b, np.maximum(lo, hi), c]
-    for col in ored:
-        bits = np.bitwise_or.reduce(np.nan_to_num(blocks[:, :, col]).astype(np.int64), axis=1)
-        out[0::2, col] = out[1::2, col] = bits
-    return out
+    values = np.where(np.isfinite(block[:, 1:]), block[:, 1:], np.nan)
+    pad = -len(values) % size
+    if pad:
+        values = np.vstack([values, np.full((pad, values.shape[1]), np.nan)])
+    spans = values.reshape(-1, size, values.shape[1])
+    lo = np.where(np.isnan(spans), np.inf, spans).argmin(axis=1)
+    hi = np.where(np.isnan(spans), -np.inf, spans).argmax(axis=1)
+    offsets = (np.arange(len(spans)) * size)[:, None]
+    rows = np.unique(np.concatenate([(lo + offsets).ravel(), (hi + offsets).ravel(), offsets.ravel(),
+                                     [len(block) - 1]]))
+    return block[rows[rows < len(block)]]
 
 
 def _json(a: np.ndarray) -> list:

@@ -24,7 +24,8 @@
     // what a chart plots: [x, y1, y2, ...] (display scale applied) and the series' names
     plotted: (id) => {
       const c = S.charts.find((k) => k.id === id);
-      return c ? { names: c.series.map((s) => s.name), runs: c.series.map((s) => s.run), data: c.u ? c.u.data : null } : null;
+      return c ? { names: c.series.map((s) => s.name), runs: c.series.map((s) => s.run), whole: c.whole,
+        data: c.u ? c.u.data : null } : null;
     },
     charts: () => S.charts.map((c) => c.id),
   };
@@ -112,7 +113,7 @@
     const series = [{ label: "t [s]", value: (u, v) => (v == null ? "-" : v.toFixed(4)) }];
     const lanes = bits ? bitNames() : [];
     if (bits) {
-      lanes.forEach((name, k) => series.push({ label: name, stroke: COLORS[k % COLORS.length], width: 1.5,
+      lanes.forEach((name, k) => series.push({ label: name, stroke: COLORS[k % COLORS.length], width: 2,
         paths: uPlot.paths.stepped({ align: 1 }), value: (u, v) => (v == null ? "-" : (v - 1.5 * k) > 0.5 ? "1" : "0") }));
     } else {
       chart.series.forEach((s) => series.push({
@@ -123,10 +124,12 @@
     }
     const axes = [{ label: "time [s]", size: 36 }, { size: 64 }];
     if (bits) {
-      axes[1] = { size: 130, splits: () => lanes.map((_, k) => 1.5 * k + 0.5), values: () => lanes };
+      // a logic analyser's lanes: bit k is drawn at 1.5 k (0) or 1.5 k + 1 (1)
+      axes[1] = { size: 150, splits: () => lanes.flatMap((_, k) => [1.5 * k, 1.5 * k + 1]),
+        values: () => lanes.flatMap((name) => [name + "  0", "1"]) };
     }
     return {
-      width: width(), height: bits ? 60 + 34 * lanes.length : 180,
+      width: width(), height: bits ? 70 + 40 * lanes.length : 180,
       series, axes,
       scales: { x: { time: false }, y: bits ? { range: [-0.25, 1.5 * lanes.length] } : { auto: true } },
       cursor: { sync: { key: "cosim-t", setSeries: false }, drag: { x: true, y: false, setScale: true },
@@ -189,14 +192,14 @@
     return [h.counts.map((_, i) => i), h.counts.map((c) => (c > 0 ? c : null))];
   }
 
-  function render(force) {
+  function render(force, everyChart) {
     if (S.mode !== "live" || (!S.dirty && !force) || (S.paused && !force) || document.hidden) return;
     S.dirty = false;
     const time = S.live.time;
     const t1 = time.length ? time[time.length - 1] : 0;
     const first = lowerBound(time, t1 - S.window);
     for (const c of S.charts) {
-      if (!c.visible) { c.stale = true; continue; }  // drawn when scrolled into view
+      if (!c.visible && !everyChart) { c.stale = true; continue; }  // drawn when scrolled into view
       c.stale = false;
       if (c.view.render === "histogram") c.u.setData(histogramData(c));
       else c.u.setData(liveData(c, first));
@@ -298,8 +301,10 @@
 
   function onStatus(st) {
     if (!st) return;
+    const wasFinal = S.status && FINAL.includes(S.status.state);
     S.status = st;
     const final = FINAL.includes(st.state);
+    if (final && !wasFinal) setTimeout(() => render(true, true), 0);  // the run's end: every chart, once
     showState(st.state, final ? endText(st) : st.stop_requested ? "stop requested: the run stops at its next step" : "");
     const t = st.t == null ? "-" : st.t.toFixed(3);
     $("t").textContent = "t = " + t + (st.stop_time != null ? " / " + st.stop_time + " s" : " s");
@@ -412,35 +417,40 @@
 
   async function fetchRange(t0, t1) {
     const points = Math.round(width() * 1.5);
-    const want = {};
-    S.charts.forEach((c) => c.view.render !== "histogram" && c.series.forEach((s) => (want[s.run] = want[s.run] || new Set()).add(s.name)));
-    const got = {};
-    await Promise.all(Object.entries(want).map(async ([run, names]) => {
-      const q = `/api/data?run=${run}&cols=${encodeURIComponent([...names].join(","))}&t0=${t0}&t1=${t1}&points=${points}`;
-      const r = await fetch(url(q));
-      got[run] = await r.json();
-    }));
-    S.recorded = got;
-    for (const c of S.charts) {
-      if (c.view.render === "histogram") { c.u.setData(histogramData(c)); updateNote(c); continue; }
+    const charts = S.charts.filter((c) => c.view.render !== "histogram");
+    const got = await Promise.all(charts.map((c) => fetchChart(c, t0, t1, points)));
+    charts.forEach((c, i) => {
+      c.whole = got[i].every((d) => d.whole);
       zoomGuard = true;
-      c.u.setData(recordedData(c, got), false);
+      c.u.setData(recordedData(c, got[i]), false);
       c.u.setScale("x", { min: t0, max: t1 });
       zoomGuard = false;
-    }
+    });
+    S.charts.filter((c) => c.view.render === "histogram").forEach((c) => { c.u.setData(histogramData(c)); updateNote(c); });
     S.range = [t0, t1];
   }
 
-  function recordedData(chart, got) {
+  // one request per run of the chart: its columns, about as many rows as the chart has pixels
+  function fetchChart(chart, t0, t1, points) {
     const runs = [...new Set(chart.series.map((s) => s.run))];
-    const tables = runs.map((run) => {
-      const d = got[run] || { time: [], cols: {} };
-      const cols = chart.series.filter((s) => s.run === run);
+    return Promise.all(runs.map(async (run) => {
+      const names = chart.series.filter((s) => s.run === run).map((s) => s.name);
+      const q = `/api/data?run=${run}&cols=${encodeURIComponent(names.join(","))}&t0=${t0}&t1=${t1}&points=${points}`;
+      return Object.assign(await (await fetch(url(q))).json(), { run });
+    }));
+  }
+
+  function recordedData(chart, got) {
+    const order = [];  // the chart's series, as the joined table has them (run by run)
+    const tables = got.map((d) => {
+      const cols = chart.series.filter((s) => s.run === d.run);
+      order.push(...cols);
       if (chart.view.render === "bits") return [d.time, ...bitLanes(d.cols[cols[0].name] || [])];
       return [d.time, ...cols.map((s) => scaled(d.cols[s.name] || [], s.scale))];
     });
     if (tables.length === 1) return tables[0];
-    return uPlot.join(tables);
+    const joined = uPlot.join(tables);
+    return [joined[0], ...chart.series.map((s) => joined[1 + order.indexOf(s)])];
   }
 
   function pan(fraction) {
@@ -566,9 +576,12 @@
       const r = await fetch(url("/api/stop"), { method: "POST", headers: { "Content-Type": "application/json", "X-Cosim-Scope": "stop" },
         body: JSON.stringify({ confirm: "stop" }) });
       const answer = await r.json();
-      showState(S.status ? S.status.state : "running", answer.stopping ? "stop requested: the run stops at its next step" : "not stopped: " + answer.message);
+      const st = S.status || { state: "running" };
+      if (!FINAL.includes(st.state)) {  // the outcome may have come first: it stays
+        showState(st.state, answer.stopping ? "stop requested: the run stops at its next step" : "not stopped: " + answer.message);
+      }
     } catch (e) {
-      showState("lost", "the stop request did not reach the run: " + e);
+      if (!S.status || !FINAL.includes(S.status.state)) showState("lost", "the stop request did not reach the run: " + e);
     }
   }
 
