@@ -8,10 +8,22 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# the scope's page: uPlot from npm, pinned by package-lock.json (npm ci), served from node_modules
+WEB := orchestrator/scope/web
+UPLOT := $(WEB)/node_modules/uplot/dist/uPlot.iife.min.js
 
-.PHONY: run test bench mutate setup clean
+.PHONY: run test bench mutate setup clean chromium
 
-setup: $(STAMP)
+setup: $(STAMP) $(UPLOT) chromium
+
+$(UPLOT): $(WEB)/package-lock.json
+	cd $(WEB) && npm ci --no-audit --no-fund --loglevel=error
+	touch $(UPLOT)
+
+# the browser tests' chromium (Debian's), when missing and apt-get is there; playwright drives it
+chromium:
+	@command -v chromium >/dev/null 2>&1 || ! command -v apt-get >/dev/null 2>&1 || \
+		{ apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -26,7 +38,7 @@ run: $(STAMP)
 
 # one pytest worker per core (pytest-xdist); a file's tests stay on one worker, so a module's
 # fixtures (the 40 s benchmark runs, the FMU builds) are computed once
-test: $(STAMP)
+test: setup
 	$(BIN)/cosim build
 	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
@@ -40,4 +52,4 @@ mutate: $(STAMP)
 	$(BIN)/python bench/mutate.py
 
 clean:
-	rm -rf $(VENV) fmus/dist results
+	rm -rf $(VENV) fmus/dist results $(WEB)/node_modules
