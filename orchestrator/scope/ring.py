@@ -46,9 +46,20 @@ def _views(mem, columns: int, capacity: int):
     return header, rows
 
 
-class RingWriter:
-    """The producer's end (the loop's process). ``stage`` fills the next slot, ``publish``
-    makes it visible; a row can be completed between the two (the HIL sample's timing)."""
+class _Mapped:
+    _mem: mmap.mmap
+
+    def close(self) -> None:
+        self._header = self._rows = None
+        try:
+            self._mem.close()
+        except BufferError:  # a view is still referenced: the mapping goes with it
+            pass
+
+
+class RingWriter(_Mapped):
+    """The producer's end (the loop's process): fill :meth:`slot`, then :meth:`publish`
+    it; a row can be completed between the two (the HIL sample's timing)."""
 
     def __init__(self, fd: int, columns: int, capacity: int | None = None):
         self.columns = columns
@@ -70,15 +81,8 @@ class RingWriter:
         self.staged += 1
         self._header[1] = self.staged
 
-    def close(self) -> None:
-        self._header = self._rows = None
-        try:
-            self._mem.close()
-        except BufferError:  # a view is still referenced: the mapping goes with it
-            pass
 
-
-class RingReader:
+class RingReader(_Mapped):
     """The consumer's end (the server's process): rows since the last read, oldest first."""
 
     def __init__(self, fd: int):
@@ -100,14 +104,7 @@ class RingReader:
             return end, np.empty((0, self.columns))
         slots = np.arange(start, end) % self.capacity
         rows = self._rows[slots]  # a copy (fancy indexing)
-        valid = max(start, int(self._header[1]) - self.capacity + 1)  # older slots may be overwritten now
+        valid = min(end, max(start, int(self._header[1]) - self.capacity + 1))  # older slots: overwritten now?
         self.dropped += valid - self.seen
         self.seen = end
         return valid, rows[valid - start:]
-
-    def close(self) -> None:
-        self._header = self._rows = None
-        try:
-            self._mem.close()
-        except BufferError:  # a view is still referenced: the mapping goes with it
-            pass
