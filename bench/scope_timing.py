@@ -103,6 +103,32 @@ def measure(csv: Path, start: float) -> dict:
             "cycle_p99_ms": timing["cycle_ms"]["p99"], "lost": timing.get("lost", 0)}
 
 
+def tap_cost(columns: int = 40, steps: int = 100_000) -> float:
+    """Microseconds a step the loop spends in the tap (a row of ``columns`` and a rig's
+    sample timing), net of an empty loop."""
+    from orchestrator.scope.live import HIL_COLUMNS, Tap
+    from orchestrator.scope.ring import create_memory
+
+    class _Scope:
+        memory = create_memory()
+
+        def send(self, message):
+            pass
+
+    tap = Tap(_Scope(), HIL_COLUMNS)
+    tap.begin([f"c{i}" for i in range(columns)], 0.0, 1.0, 1e-3)
+    row = np.arange(columns + 1.0)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        tap.row(row)
+        tap.sample(1e-4, 2e-4, 0)
+    spent = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        pass
+    return (spent - (time.perf_counter() - t0)) / steps * 1e6
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5)
@@ -115,6 +141,8 @@ def main() -> None:
     from playwright.sync_api import sync_playwright
 
     load0 = os.getloadavg()
+    print(f"the tap: {statistics.median(tap_cost() for _ in range(5)):.2f} us a step (40 columns, median of 5; "
+          f"load average {load0[0]:.2f})", flush=True)
     runs = []
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)

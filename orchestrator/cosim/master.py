@@ -301,10 +301,9 @@ class Master:
             t = clock["t"] = start_time + k * h
             if pacer is not None:
                 pacer.wait(t)  # the step starts (and samples) at its deadline
-            values = self.exchange(schedule)
-            recorder.append(t, values)
+            row = recorder.append(t, self.exchange(schedule))
             if tap is not None:
-                tap.row(t, values)
+                tap.row(row)
             for comp in self.components:
                 comp.do_step(t, h)
             recorder.maybe_flush()  # after the step's calls: in a rig's cycle, after the command went out
@@ -314,10 +313,9 @@ class Master:
             if not k & 255:
                 watch.look(k + 1)
         t = clock["t"] = start_time + n * h
-        values = self.exchange(schedule)
-        recorder.append(t, values)
+        row = recorder.append(t, self.exchange(schedule))
         if tap is not None:
-            tap.row(t, values)
+            tap.row(row)
 
     def close(self) -> None:
         for comp in self.components:

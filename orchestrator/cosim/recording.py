@@ -47,7 +47,8 @@ class Recorder:
     def rows(self) -> int:
         return self._n
 
-    def append(self, t: float, values: Sequence[float]) -> None:
+    def append(self, t: float, values: Sequence[float]) -> np.ndarray:
+        """Store one row; returns it (a view: time, then the values), valid until the next append."""
         if self._row == BLOCK:
             self._next_block()
         row = self._blocks[-1][self._row]
@@ -55,6 +56,7 @@ class Recorder:
         row[1:] = values
         self._row += 1
         self._n += 1
+        return row
 
     def _next_block(self) -> None:
         if not self.keep:

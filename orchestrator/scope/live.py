@@ -44,7 +44,7 @@ class Tap:
     """What the run calls; every call returns at once and none waits for the page.
 
     - :meth:`begin` once, before the first step (the master, with the recorded names);
-    - :meth:`row` at every recorded step, right after the recorder (the master);
+    - :meth:`row` at every recorded step with the row the recorder stored (the master);
     - :meth:`sample` for a rig, at every sample once its command went out (the adapter's
       timing monitor), filling the row of that step.
     """
@@ -52,7 +52,8 @@ class Tap:
     def __init__(self, scope: "LiveScope", extra: tuple[str, ...] = ()):
         self._scope, self.extra = scope, tuple(extra)
         self._ring: RingWriter | None = None
-        self._staged = False
+        self._slot: np.ndarray | None = None  # the row being filled
+        self._staged = self._sampled = False
 
     def begin(self, names, start_time: float, stop_time: float, step: float) -> None:
         columns = ["time", *names, *self.extra, "wall"]  # wall: the monotonic clock at the row
@@ -63,30 +64,37 @@ class Tap:
         self._scope.send({"begin": {"columns": columns, "start_time": start_time, "stop_time": stop_time,
                                     "step": step, "capacity": self._ring.capacity}})
 
-    def row(self, t: float, values) -> None:
-        ring = self._ring
+    def row(self, row: np.ndarray) -> None:
+        """The step's recorded row (time first), as the recorder stored it."""
         if self._staged:
-            ring.publish()
-        slot = ring.slot()
-        slot[0] = t
-        slot[1:self._n] = values
-        slot[self._n:self._wall] = np.nan  # until the sample's timing comes (a rig), or for good
+            self._publish()
+        slot = self._slot = self._ring.slot()
+        slot[:self._n] = row
         slot[self._wall] = time.monotonic()
-        self._staged = True
+        self._staged, self._sampled = True, False
 
     def sample(self, lateness: float, cycle: float, misses: int) -> None:
-        if self._staged:
-            self._ring.slot()[self._n:self._n + 3] = (lateness, cycle, misses)
+        slot = self._slot
+        if slot is not None:
+            n = self._n
+            slot[n], slot[n + 1], slot[n + 2] = lateness, cycle, misses
+            self._sampled = True
+
+    def _publish(self) -> None:
+        if self.extra and not self._sampled:  # no sample's timing for this row (a run's last point)
+            self._slot[self._n:self._wall] = np.nan
+        self._ring.publish()
 
     def flush(self) -> None:
         """Publish the last row (the run ended)."""
         if self._staged:
-            self._ring.publish()
-            self._staged = False
+            self._publish()
+            self._staged, self._slot = False, None
 
     def _close_ring(self) -> None:
         if self._ring is not None:
             self.flush()
+            self._slot = None
             self._ring.close()
             self._ring = None
 

@@ -295,8 +295,10 @@
   }
 
   function describeRun(d) {
+    const base = (p) => String(p).split("/").pop();
     const what = d.kind === "hil" ? "HIL on " + d.rig : "run";
-    return what + " of " + (d.system || "?") + (d.output ? " -> " + d.output : "");
+    $("what").title = d.command || "";
+    return what + " of " + base(d.system || "?") + (d.output ? " -> " + base(d.output) : "");
   }
 
   function onStatus(st) {
