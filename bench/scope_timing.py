@@ -74,7 +74,12 @@ def run_once(way: str, args, tmp: Path, browser) -> dict:
     finally:
         for context in pages:
             context.close()
-        rig.wait(30)
+        for proc in (hil, rig):
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:  # a rig that missed the master's goodbye
+                proc.kill()
+                proc.wait(10)
     return measure(out, args.start) | {"way": way, "exit": hil.returncode, "pages_ready_at": ready_at}
 
 
@@ -158,6 +163,11 @@ def main() -> None:
 
 
 def report(runs, args, load0, load1) -> None:
+    failed = [r for r in runs if r["exit"] != 0]
+    runs = [r for r in runs if r["exit"] == 0]  # a run the rig stopped early is not a timing sample
+    if failed:
+        print(f"\n{len(failed)} runs failed and are left out: " + ", ".join(f"{r['way']} (exit {r['exit']})"
+                                                                     for r in failed))
     med = {w: {k: statistics.median(r[k] for r in runs if r["way"] == w)
                for k in ("p99_ms", "p50_ms", "max_ms", "misses", "run_p99_ms", "run_misses", "cycle_p99_ms")}
            for w in WAYS}

@@ -4,6 +4,7 @@ numpy, the address and security rules, and what is not a run."""
 from __future__ import annotations
 
 import os
+import time
 import socket
 import subprocess
 import sys
@@ -227,3 +228,58 @@ def test_a_free_port_is_bound_before_anything_else():
     with socket.create_connection(("127.0.0.1", a.port), timeout=5):
         pass  # listening already (the server process gets this socket)
     a.sock.close()
+
+
+# -- a page that does not keep up ---------------------------------------------------------------
+class _Pending:
+    """A frame still on its way to a page that does not read."""
+
+    def __init__(self):
+        self.finished = False
+
+    def done(self):
+        return self.finished
+
+
+def test_a_page_that_does_not_read_skips_frames_and_catches_up_in_one():
+    from orchestrator.scope.live import Tap
+    from orchestrator.scope.stream import LiveStream
+
+    class _Scope:
+        memory = create_memory()
+        sent: list = []
+
+        def send(self, message):
+            self.sent.append(message)
+
+    scope = _Scope()
+    tap = Tap(scope)
+    tap.begin(["plant.q", "trajectory.q_d"], 0.0, 10.0, 1e-3)
+    stream = LiveStream({}, scope.memory, os.getppid(), {})
+    stream.begin(scope.sent[0]["begin"])
+    frames = []
+
+    def send(frame):
+        frames.append(frame)
+        return pending
+
+    pending = _Pending()
+    client = stream.connect(send)
+    stream.subscribe(client, ["plant.q", "error_mrad"], 10.0, seq=1)
+    for k in range(3000):
+        tap.row(np.array([k * 1e-3, 0.5 * k, 0.25 * k]))
+        if k % 100 == 99:
+            stream.poll()
+            stream.push(time.monotonic())
+    assert len(frames) == 1 and client.dropped == 29  # one frame in flight; the 29 after it skipped
+    pending.finished = True
+    pending = _Pending()
+    stream.poll()
+    stream.push(time.monotonic())
+    catch_up = frames[-1]
+    assert len(frames) == 2 and catch_up["status"]["dropped_frames"] == 29
+    k = np.round(np.array(catch_up["time"]) * 1e3)  # everything since the first frame, in one
+    assert k[0] == round(frames[0]["time"][-1] * 1e3) + 5 and k[-1] == 2994  # rows 2995-2998: a bucket short
+    assert np.array_equal(np.diff(k), np.full(len(k) - 1, 5.0))
+    assert catch_up["cols"]["plant.q"] == (0.5 * k).tolist()
+    assert catch_up["cols"]["error_mrad"] == pytest.approx((0.25 * k * 1e3).tolist(), rel=1e-12)
