@@ -1,5 +1,6 @@
 """Does the live scope cost the HIL loop its deadlines? ``cosim hil`` at 1 kHz against the
-virtual rig (``cosim rig`` in its own process, DCP over UDP on loopback), three ways:
+virtual rig (``cosim rig`` in its own process, DCP over UDP on loopback), measured over
+10 s of the loop, three ways:
 
 - ``none``: no ``--scope``;
 - ``scope``: ``--scope 0`` with no page open (the tap and the server process only);
@@ -7,18 +8,22 @@ virtual rig (``cosim rig`` in its own process, DCP over UDP on loopback), three 
   playwright), drawing at their own pace for the whole run.
 
 Each run's lateness and missed deadlines are read from its own log (``plant.lateness``,
-``plant.misses``) over the same window of run time (from ``--from`` s, after the pages
-connected, to the end), plus the whole run's report (``hil.timing.json``). The three
-ways take turns, ``--repeats`` times, so a change of the machine's load falls on all of
-them; the table gives the median of each and the ratio to ``none``. The load average is
-printed before and after: the machine is shared.
+``plant.misses``) over the same window of run time (``--start`` to ``--stop-time``: the
+last 10 s of a 20 s run, so that on a loaded machine the pages are surely open; a
+``pages`` run whose pages were not ready by then is done again), plus the whole run's
+report (``hil.timing.json``). The three ways take turns, ``--repeats`` times, so a
+change of the machine's load falls on all of them; the table gives the median of each
+and the ratio to ``none``, and, since a shared machine has episodes of tens of ms that
+no way causes, how many runs had one (p99 over 10 ms) and the median of the others.
+The load average is printed before and after.
 
-    .venv/bin/python bench/scope_timing.py [--repeats 5] [--stop-time 10] [--priority 50]
+    .venv/bin/python bench/scope_timing.py [--repeats 9] [--stop-time 20] [--start 10] [--priority 50]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import select
@@ -37,6 +42,7 @@ CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 WAYS = ("none", "scope", "pages")
+EPISODE_MS = 10.0  # a run whose p99 is beyond this had one of the machine's stalls
 
 
 def free_port(kind=socket.SOCK_DGRAM) -> int:
@@ -97,8 +103,13 @@ def open_pages(browser, url: str, n: int):
 def measure(csv: Path, start: float) -> dict:
     from fmpy.util import read_csv
 
+    if not csv.exists():
+        return {"p99_ms": math.nan, "p50_ms": math.nan, "max_ms": math.nan, "misses": math.nan,
+                "run_p99_ms": math.nan, "run_misses": math.nan, "cycle_p99_ms": math.nan, "lost": math.nan}
     log = read_csv(str(csv))
     sel = log["time"] >= start
+    if not sel.any():
+        sel = log["time"] >= 0
     late = log["plant.lateness"][sel] * 1e3
     misses = log["plant.misses"]
     timing = json.loads(csv.with_suffix(".timing.json").read_text())
@@ -136,9 +147,9 @@ def tap_cost(columns: int = 40, steps: int = 100_000) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--stop-time", type=float, default=10.0)
-    ap.add_argument("--start", type=float, default=2.0, help="measure from this run time on (s)")
+    ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--stop-time", type=float, default=20.0)
+    ap.add_argument("--start", type=float, default=10.0, help="measure from this run time on (s)")
     ap.add_argument("--priority", type=int, default=50, help="cosim hil --priority (0: no SCHED_FIFO)")
     ap.add_argument("--system", default=str(ROOT / "systems" / "ballscrew.ssp"))
     ap.add_argument("--json", help="write the runs and the medians here")
@@ -154,6 +165,11 @@ def main() -> None:
         for r in range(args.repeats):
             for way in WAYS[r % 3:] + WAYS[:r % 3]:  # the order turns, so drift in the load falls on all
                 res = run_once(way, args, Path(tmp), browser)
+                for _ in range(2):
+                    if way != "pages" or (res["pages_ready_at"] or 0.0) < args.start:
+                        break
+                    print(f"  (the pages were ready at t = {res['pages_ready_at']:.1f} s only: again)", flush=True)
+                    res = run_once(way, args, Path(tmp), browser)
                 runs.append(res)
                 print(f"  repeat {r + 1} {way:5s}: p99 {res['p99_ms']:.3f} ms, max {res['max_ms']:.2f} ms, "
                       f"misses {res['misses']} (whole run: p99 {res['run_p99_ms']:.3f} ms, {res['run_misses']} "
@@ -168,21 +184,24 @@ def report(runs, args, load0, load1) -> None:
     if failed:
         print(f"\n{len(failed)} runs failed and are left out: " + ", ".join(f"{r['way']} (exit {r['exit']})"
                                                                      for r in failed))
-    med = {w: {k: statistics.median(r[k] for r in runs if r["way"] == w)
-               for k in ("p99_ms", "p50_ms", "max_ms", "misses", "run_p99_ms", "run_misses", "cycle_p99_ms")}
-           for w in WAYS}
-    print(f"\ncosim hil at 1 kHz, {args.stop_time:g} s, {args.repeats} repeats, priority {args.priority}; "
-          f"lateness over t >= {args.start:g} s; load average {load0[0]:.2f} before, {load1[0]:.2f} after "
-          f"({os.cpu_count()} cores, shared)")
+    keys = ("p99_ms", "p50_ms", "max_ms", "misses", "run_p99_ms", "run_misses", "cycle_p99_ms")
+    med = {w: {k: statistics.median(r[k] for r in runs if r["way"] == w) for k in keys} for w in WAYS}
+    calm = {w: [r for r in runs if r["way"] == w and r["p99_ms"] <= EPISODE_MS] for w in WAYS}
+    print(f"\ncosim hil at 1 kHz, lateness and misses over t in [{args.start:g}, {args.stop_time:g}] s, "
+          f"{args.repeats} repeats, priority {args.priority}; load average {load0[0]:.2f} before, {load1[0]:.2f} "
+          f"after ({os.cpu_count()} cores, shared)")
     print(f"{'':6s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'misses':>7s} {'p99/none':>9s}  "
-          f"{'run p99':>8s} {'run misses':>10s} {'cycle p99':>9s}")
+          f"{'cycle p99':>9s}  {'episodes':>8s} {'p99 of the rest':>16s} {'misses':>7s}")
     for w in WAYS:
-        m = med[w]
+        m, rest = med[w], calm[w]
+        p99_rest = statistics.median(r["p99_ms"] for r in rest) if rest else math.nan
+        miss_rest = statistics.median(r["misses"] for r in rest) if rest else math.nan
+        n = sum(1 for r in runs if r["way"] == w)
         print(f"{w:6s} {m['p50_ms']:8.3f} {m['p99_ms']:8.3f} {m['max_ms']:8.2f} {m['misses']:7g} "
-              f"{m['p99_ms'] / med['none']['p99_ms']:9.3f}  {m['run_p99_ms']:8.3f} {m['run_misses']:10g} "
-              f"{m['cycle_p99_ms']:9.3f}")
+              f"{m['p99_ms'] / med['none']['p99_ms']:9.3f}  {m['cycle_p99_ms']:9.3f}  {n - len(rest):3d} of {n:<2d} "
+              f"{p99_rest:16.3f} {miss_rest:7g}")
     ok = med["pages"]["p99_ms"] <= 1.10 * med["none"]["p99_ms"] and med["pages"]["misses"] <= med["none"]["misses"]
-    print(f"\ntwo pages against none: p99 x{med['pages']['p99_ms'] / med['none']['p99_ms']:.3f}, misses "
+    print(f"\ntwo pages against none (medians): p99 x{med['pages']['p99_ms'] / med['none']['p99_ms']:.3f}, misses "
           f"{med['pages']['misses']:g} against {med['none']['misses']:g}: "
           + ("within 10 % and no extra misses" if ok else "NOT within the target"))
     if args.json:

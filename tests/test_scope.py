@@ -144,6 +144,7 @@ def test_live_page_follows_a_realtime_run_and_plots_its_rows(system, browser, tm
     assert {"position", "error", "command", "estimates"} <= set(page.evaluate("() => window.scope.charts()"))
     assert "timing" not in page.evaluate("() => window.scope.charts()")  # a run has no rig
     page.screenshot(path=str(SHOTS / "live-run.png"))
+    _pause_resume_and_pick(page)
     # the stop control refuses what a page of another origin could send
     stop = url.rstrip("/") + "/api/stop"
     assert request(stop, "POST", body=b'{"confirm": "stop"}') == 403  # no X-Cosim-Scope header
@@ -163,9 +164,32 @@ def test_live_page_follows_a_realtime_run_and_plots_its_rows(system, browser, tm
     check_rows(plotted(page, "command"), {"controller.u": lambda r: r["controller.u"]}, log)
     check_rows(plotted(page, "estimates"), {"controller.T_f_hat": lambda r: r["controller.T_f_hat"],
                                             "estimator.T_d_hat": lambda r: r["estimator.T_d_hat"]}, log)
+    page.locator("#chart-pick_plant_q_dot").scroll_into_view_if_needed()
+    page.wait_for_function("() => window.scope.plotted('pick:plant.q_dot').data[0].slice(-1)[0] === 6", timeout=10_000)
+    check_rows(plotted(page, "pick:plant.q_dot"), {"plant.q_dot": lambda r: r["plant.q_dot"]}, log)
     assert page.errors == []
     shoot(page, "live-run-completed.png")
     page.close()
+
+
+def _pause_resume_and_pick(page) -> None:
+    """Pause freezes the display while the run goes on; resume catches up; a picked
+    variable gets a chart of its own."""
+    last_x = "() => { const d = window.scope.plotted('position').data[0]; return d[d.length - 1]; }"
+    page.click("#pause")
+    frozen, t = page.evaluate(last_x), status(page)["t"]
+    page.wait_for_timeout(700)
+    assert page.evaluate(last_x) == frozen and status(page)["t"] > t + 0.2
+    assert page.inner_text("#pause") == "resume"
+    page.click("#pause")
+    page.wait_for_function(f"() => ({last_x})() > {frozen}", timeout=10_000)
+    page.click("#pick")
+    page.fill("#filter", "q_dot")
+    assert page.is_visible('#choices input[value="plant.q_dot"]')
+    assert not page.is_visible('#choices input[value="controller.u"]')  # filtered out
+    page.check('#choices input[value="plant.q_dot"]')
+    page.click("#pick")
+    page.wait_for_function("() => window.scope.charts().includes('pick:plant.q_dot')", timeout=10_000)
 
 
 # -- a HIL run, stopped from the page -----------------------------------------------------------------

@@ -37,7 +37,7 @@ __all__ = ["Tap", "LiveScope", "live_scope", "HIL_COLUMNS"]
 #: its cycle time from sample in to command out (s), the missed deadlines so far
 HIL_COLUMNS = ("hil.lateness", "hil.cycle", "hil.misses")
 READY_TIMEOUT_S = 30.0
-LINGER_S = 5.0  # the server's time to hand the outcome to every page, after the run
+LINGER_S = 1.5  # at most, after the run: the server hands the outcome to every page, then ends
 
 
 class Tap:
@@ -159,13 +159,15 @@ class LiveScope:
             self.send({"end": {"state": state, "message": message, "exit": exit_status}})
 
     def close(self) -> None:
-        """The server hands the outcome to the pages, then ends (it is made to, after a while)."""
+        """The server hands the outcome to the pages, then ends (made to after LINGER_S, or
+        at once on a signal that comes meanwhile)."""
         if self.proc is not None:
             with contextlib.suppress(OSError):
                 self.proc.stdin.close()
-            try:
-                self.proc.wait(LINGER_S + 1)
-            except subprocess.TimeoutExpired:
+            before, deadline = signals.requested(), time.monotonic() + LINGER_S
+            while self.proc.poll() is None and time.monotonic() < deadline and signals.requested() == before:
+                time.sleep(0.02)
+            if self.proc.poll() is None:
                 self.proc.kill()
                 self.proc.wait(5)
             self.proc.stdout.close()

@@ -211,17 +211,21 @@ async def _follow_run(stream, state) -> None:
     await _hand_over(stream)
 
 
-async def _hand_over(stream, linger: float = 4.0) -> None:
-    """The outcome to every page (after its frame in flight), then the server ends."""
+async def _hand_over(stream, linger: float = 1.0) -> None:
+    """The outcome to every page (once its frame in flight has left), then the server
+    ends; a page slower than ``linger`` gets what it got."""
     deadline = time.monotonic() + linger
-    for final in (False, True):
+
+    async def frames_gone() -> bool:
         while any(c.pending is not None and not c.pending.done() for c in stream.clients):
             if time.monotonic() > deadline:
-                return
+                return False
             await asyncio.sleep(0.02)
-        if final:
-            return
+        return True
+
+    if await frames_gone():
         stream.push(time.monotonic(), final=True)
+        await frames_gone()
 
 
 def _live_main(config: dict) -> None:
