@@ -64,11 +64,14 @@ def start_rig(tmp: Path) -> tuple[subprocess.Popen, str]:
 def run_once(way: str, args, tmp: Path, browser) -> dict:
     rig, url = start_rig(tmp)
     out = tmp / f"hil_{way}.csv"
+    for old in (out, out.with_suffix(".timing.json"), out.with_suffix(".meta.json")):
+        old.unlink(missing_ok=True)  # the previous repeat's
     cmd = [sys.executable, "-m", "orchestrator", "hil", str(args.system), "--rig", url, "--parameter-set", "ABFO",
            "--stop-time", str(args.stop_time), "--output", str(out), "--priority", str(args.priority)]
     if way != "none":
         cmd += ["--scope", "0"]
-    hil = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    hil = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=open(tmp / f"hil_{way}.err", "w"),
+                           text=True)
     pages, ready_at = [], None
     try:
         if way != "none":
@@ -86,7 +89,9 @@ def run_once(way: str, args, tmp: Path, browser) -> dict:
             except subprocess.TimeoutExpired:  # a rig that missed the master's goodbye
                 proc.kill()
                 proc.wait(10)
-    return measure(out, args.start) | {"way": way, "exit": hil.returncode, "pages_ready_at": ready_at}
+    why = [ln for ln in (tmp / f"hil_{way}.err").read_text().splitlines() if "failed" in ln][-1:]
+    return measure(out, args.start) | {"way": way, "exit": hil.returncode, "pages_ready_at": ready_at,
+                                       "failure": why[0] if why else None}
 
 
 def open_pages(browser, url: str, n: int):
@@ -112,7 +117,9 @@ def measure(csv: Path, start: float) -> dict:
         sel = log["time"] >= 0
     late = log["plant.lateness"][sel] * 1e3
     misses = log["plant.misses"]
-    timing = json.loads(csv.with_suffix(".timing.json").read_text())
+    path = csv.with_suffix(".timing.json")  # not written when the run failed
+    timing = json.loads(path.read_text()) if path.exists() else {
+        "lateness_ms": {"p99": math.nan}, "misses": math.nan, "cycle_ms": {"p99": math.nan}}
     return {"p99_ms": float(np.percentile(late, 99)), "p50_ms": float(np.percentile(late, 50)),
             "max_ms": float(late.max()), "misses": int(misses[-1] - misses[sel][0]),
             "run_p99_ms": timing["lateness_ms"]["p99"], "run_misses": timing["misses"],
@@ -153,7 +160,11 @@ def main() -> None:
     ap.add_argument("--priority", type=int, default=50, help="cosim hil --priority (0: no SCHED_FIFO)")
     ap.add_argument("--system", default=str(ROOT / "systems" / "ballscrew.ssp"))
     ap.add_argument("--json", help="write the runs and the medians here")
+    ap.add_argument("--report", metavar="JSON", help="print the table of an earlier --json and exit")
     args = ap.parse_args()
+    if args.report:
+        report_from(args.report)
+        return
     from playwright.sync_api import sync_playwright
 
     load0 = os.getloadavg()
@@ -178,12 +189,25 @@ def main() -> None:
     report(runs, args, load0, os.getloadavg())
 
 
+def report_from(path: str) -> None:
+    """The table again from a --json file (python bench/scope_timing.py --report FILE)."""
+    import types
+
+    data = json.loads(Path(path).read_text())
+    args = types.SimpleNamespace(**data["args"]) if "args" in data else types.SimpleNamespace(
+        start=10.0, stop_time=20.0, repeats=len(data["runs"]) // 3, priority=50, json=None)
+    report(data["runs"], args, *data["load"])
+
+
 def report(runs, args, load0, load1) -> None:
+    late = [r for r in runs if r["way"] == "pages" and (r["pages_ready_at"] or 0.0) >= args.start]
+    if late:
+        print(f"\n{len(late)} pages runs left out: their pages were not open by t = {args.start:g} s")
     failed = [r for r in runs if r["exit"] != 0]
-    runs = [r for r in runs if r["exit"] == 0]  # a run the rig stopped early is not a timing sample
+    runs = [r for r in runs if r["exit"] == 0 and r not in late]  # a run the rig stopped early is no sample
     if failed:
-        print(f"\n{len(failed)} runs failed and are left out: " + ", ".join(f"{r['way']} (exit {r['exit']})"
-                                                                     for r in failed))
+        print(f"\n{len(failed)} runs failed and are left out: " + "; ".join(
+            f"{r['way']} (exit {r['exit']}: {r['failure']})" for r in failed))
     keys = ("p99_ms", "p50_ms", "max_ms", "misses", "run_p99_ms", "run_misses", "cycle_p99_ms")
     med = {w: {k: statistics.median(r[k] for r in runs if r["way"] == w) for k in keys} for w in WAYS}
     calm = {w: [r for r in runs if r["way"] == w and r["p99_ms"] <= EPISODE_MS] for w in WAYS}
@@ -205,7 +229,8 @@ def report(runs, args, load0, load1) -> None:
           f"{med['pages']['misses']:g} against {med['none']['misses']:g}: "
           + ("within 10 % and no extra misses" if ok else "NOT within the target"))
     if args.json:
-        Path(args.json).write_text(json.dumps({"runs": runs, "medians": med, "load": [load0, load1]}, indent=2))
+        Path(args.json).write_text(json.dumps({"runs": runs, "medians": med, "load": [load0, load1],
+                                               "args": {**vars(args), "json": None}}, indent=2, default=str))
 
 
 if __name__ == "__main__":

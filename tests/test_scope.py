@@ -192,6 +192,27 @@ def _pause_resume_and_pick(page) -> None:
     page.wait_for_function("() => window.scope.charts().includes('pick:plant.q_dot')", timeout=10_000)
 
 
+def test_a_run_killed_outright_leaves_the_page_saying_so_and_no_server(system, browser, tmp_path):
+    proc, url = start("run", system, "--stop-time", 60, "--realtime", "--scope", 0, "--output", tmp_path / "k.csv")
+    page = open_page(browser, url)
+    wait_status(page, lambda s: s.get("state") == "running" and (s.get("t") or 0) > 0.3)
+    proc.kill()  # SIGKILL: no handler runs, the server learns it from its closed standard input
+    proc.wait(10)
+    wait_status(page, lambda s: s.get("state") == "lost", 20)
+    assert "ended without saying how" in page.inner_text("#message")
+    port = int(url.split(":")[2].split("/")[0])
+    end = time.monotonic() + 10
+    while time.monotonic() < end:  # the server is gone, its port free
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+        except OSError:
+            break
+        time.sleep(0.1)
+    else:
+        raise AssertionError("the scope's server outlived its run")
+    page.close()
+
+
 # -- a HIL run, stopped from the page -----------------------------------------------------------------
 @pytest.fixture(scope="module")
 def stopped_hil(system, browser, tmp_path_factory):
