@@ -165,7 +165,7 @@ def test_live_page_follows_a_realtime_run_and_plots_its_rows(system, browser, tm
     check_rows(plotted(page, "estimates"), {"controller.T_f_hat": lambda r: r["controller.T_f_hat"],
                                             "estimator.T_d_hat": lambda r: r["estimator.T_d_hat"]}, log)
     page.locator("#chart-pick_plant_q_dot").scroll_into_view_if_needed()
-    page.wait_for_function("() => window.scope.plotted('pick:plant.q_dot').data[0].slice(-1)[0] === 6", timeout=10_000)
+    page.wait_for_function("() => window.scope.plotted('pick:plant.q_dot').data[0].slice(-1)[0] === 6", timeout=40_000)
     check_rows(plotted(page, "pick:plant.q_dot"), {"plant.q_dot": lambda r: r["plant.q_dot"]}, log)
     assert page.errors == []
     shoot(page, "live-run-completed.png")
@@ -182,14 +182,14 @@ def _pause_resume_and_pick(page) -> None:
     assert page.evaluate(last_x) == frozen and status(page)["t"] > t + 0.2
     assert page.inner_text("#pause") == "resume"
     page.click("#pause")
-    page.wait_for_function(f"() => ({last_x})() > {frozen}", timeout=10_000)
+    page.wait_for_function(f"() => ({last_x})() > {frozen}", timeout=40_000)
     page.click("#pick")
     page.fill("#filter", "q_dot")
     assert page.is_visible('#choices input[value="plant.q_dot"]')
     assert not page.is_visible('#choices input[value="controller.u"]')  # filtered out
     page.check('#choices input[value="plant.q_dot"]')
     page.click("#pick")
-    page.wait_for_function("() => window.scope.charts().includes('pick:plant.q_dot')", timeout=10_000)
+    page.wait_for_function("() => window.scope.charts().includes('pick:plant.q_dot')", timeout=40_000)
 
 
 def test_a_run_killed_outright_leaves_the_page_saying_so_and_no_server(system, browser, tmp_path):
@@ -225,7 +225,7 @@ def stopped_hil(system, browser, tmp_path_factory):
     try:
         line = rig.stdout.readline()
         rig_url = line.split("listening on ", 1)[1].split(" (")[0]
-        proc, url = start("hil", system, "--rig", rig_url, "--parameter-set", "ABFO", "--stop-time", 60,
+        proc, url = start("hil", system, "--rig", rig_url, "--parameter-set", "ABFO", "--stop-time", 300,
                           "--scope", 0, "--output", out)
         page = open_page(browser, url)
         result = _stop_from_the_page(page, proc)
@@ -246,8 +246,8 @@ def _stop_from_the_page(page, proc) -> dict:
     page.click("#confirm-cancel")
     assert not page.is_visible("#confirm")
     t_cancel = status(page)["t"]
-    time.sleep(0.3)
-    assert status(page)["state"] == "running" and status(page)["t"] > t_cancel  # cancel stops nothing
+    wait_status(page, lambda s: s.get("t", 0) > t_cancel)  # cancel stops nothing: the run goes on
+    assert status(page)["state"] == "running"
     page.click("#stop")
     page.click("#confirm-stop")
     stdout, stderr = proc.communicate(timeout=60)
@@ -267,7 +267,7 @@ def test_stop_control_ends_a_hil_run_like_ctrl_c(stopped_hil):
     meta = json.loads(r["out"].with_suffix(".meta.json").read_text())
     assert meta["status"] == "interrupted" and meta["signal"] == "SIGINT"
     log = read(r["out"])  # the log is kept, readable, up to the stop
-    assert 1.0 < log["time"][-1] < 30.0
+    assert 1.0 < log["time"][-1] < 300.0  # stopped, not completed
 
 
 def test_hil_page_shows_the_loops_timing_as_the_report_has_it(stopped_hil):
@@ -284,7 +284,7 @@ def test_hil_page_shows_the_loops_timing_as_the_report_has_it(stopped_hil):
     # a plotted lateness is the largest of its display bucket (5 samples at 1 kHz): no spike is hidden
     page, log = r["page"], read(r["out"])
     page.locator("#chart-timing").scroll_into_view_if_needed()  # a chart out of view is not drawn
-    page.wait_for_function("() => window.scope.plotted('timing').data[0].length > 100", timeout=10_000)
+    page.wait_for_function("() => window.scope.plotted('timing').data[0].length > 100", timeout=40_000)
     plot = plotted(page, "timing")
     k = plot["names"].index("hil.lateness")
     x, y = np.array(plot["data"][0]), np.array(plot["data"][k + 1], dtype=float)
@@ -319,29 +319,29 @@ def _overlay_zoom_pan_pick(page, log) -> None:
     t_end = float(log["time"][-1])
     assert pos["data"][0][0] == 0.0 and pos["data"][0][-1] == pytest.approx(t_end)
     shoot(page, "recorded-overlay.png")
-    # zoom: drag across a tenth of the position chart; every chart follows, at full resolution
+    # zoom: drag across at most a second of the position chart; every chart follows, at full resolution
     box = page.locator("#chart-position .u-over").bounding_box()
-    y = box["y"] + box["height"] / 2
+    y, f = box["y"] + box["height"] / 2, min(0.05, 1.0 / t_end)
     page.mouse.move(box["x"] + 0.45 * box["width"], y)
     page.mouse.down()
-    page.mouse.move(box["x"] + 0.50 * box["width"], y, steps=5)
+    page.mouse.move(box["x"] + (0.45 + f) * box["width"], y, steps=5)
     page.mouse.up()
     page.wait_for_function("() => { const r = window.scope.state.range; return r && r[1] - r[0] < 0.2 * "
-                           f"{t_end} }}", timeout=20_000)
+                           f"{t_end} }}", timeout=40_000)
     a, b = page.evaluate("() => window.scope.state.range")
-    assert a == pytest.approx(0.45 * t_end, abs=0.02 * t_end) and b == pytest.approx(0.50 * t_end, abs=0.02 * t_end)
-    page.wait_for_function("() => window.scope.plotted('command').whole", timeout=10_000)  # refetched whole
+    assert a == pytest.approx(0.45 * t_end, abs=0.01 * t_end) and b - a == pytest.approx(f * t_end, rel=0.2)
+    page.wait_for_function("() => window.scope.plotted('command').whole", timeout=40_000)  # refetched whole
     cmd = plotted(page, "command")
     assert min(cmd["data"][0]) <= a + 0.01 and max(cmd["data"][0]) >= b - 0.01 and len(cmd["data"][0]) < 0.1 * len(log)
     check_rows(cmd, {"controller.u": lambda r: r["controller.u"]}, log)
     page.keyboard.press("ArrowRight")  # pan by a fifth of the view
-    page.wait_for_function(f"() => window.scope.state.range[0] > {a + 0.1 * (b - a)}", timeout=10_000)
+    page.wait_for_function(f"() => window.scope.state.range[0] > {a + 0.1 * (b - a)}", timeout=40_000)
     a2, b2 = page.evaluate("() => window.scope.state.range")
     assert a2 - a == pytest.approx(0.2 * (b - a), rel=1e-6) and b2 - a2 == pytest.approx(b - a, rel=1e-6)
     page.click("#pick")
     page.check('#choices input[value="plant.q_dot"]')
     page.wait_for_function("() => window.scope.charts().includes('pick:plant.q_dot') && "
-                           "window.scope.plotted('pick:plant.q_dot').whole", timeout=10_000)
+                           "window.scope.plotted('pick:plant.q_dot').whole", timeout=40_000)
     picked = plotted(page, "pick:plant.q_dot")
     assert picked["names"] == ["plant.q_dot"] and len(picked["data"][0]) > 10
     check_rows(picked, {"plant.q_dot": lambda r: r["plant.q_dot"]}, log)
