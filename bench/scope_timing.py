@@ -11,7 +11,7 @@ Each run's lateness and missed deadlines are read from its own log (``plant.late
 ``plant.misses``) over the same window of run time (``--start`` to ``--stop-time``: the
 last 10 s of a 20 s run, so that on a loaded machine the pages are surely open; a
 ``pages`` run whose pages were not ready by then is done again), plus the whole run's
-report (``hil.timing.json``). The three ways take turns, ``--repeats`` times, so a
+report (``hil.csv.timing.json``). The three ways take turns, ``--repeats`` times, so a
 change of the machine's load falls on all of them; the table gives the median of each
 and the ratio to ``none``, and, since a shared machine has episodes of tens of ms that
 no way causes, how many runs had one (p99 over 10 ms) and the median of the others.
@@ -36,6 +36,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from orchestrator.cosim.outputs import meta_path, sibling
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = "/usr/bin/chromium"
@@ -64,7 +66,7 @@ def start_rig(tmp: Path) -> tuple[subprocess.Popen, str]:
 def run_once(way: str, args, tmp: Path, browser) -> dict:
     rig, url = start_rig(tmp)
     out = tmp / f"hil_{way}.csv"
-    for old in (out, out.with_suffix(".timing.json"), out.with_suffix(".meta.json")):
+    for old in (out, sibling(out, "timing.json"), meta_path(out)):
         old.unlink(missing_ok=True)  # the previous repeat's
     cmd = [sys.executable, "-m", "orchestrator", "hil", str(args.system), "--rig", url, "--parameter-set", "ABFO",
            "--stop-time", str(args.stop_time), "--output", str(out), "--priority", str(args.priority)]
@@ -117,7 +119,7 @@ def measure(csv: Path, start: float) -> dict:
         sel = log["time"] >= 0
     late = log["plant.lateness"][sel] * 1e3
     misses = log["plant.misses"]
-    path = csv.with_suffix(".timing.json")  # not written when the run failed
+    path = sibling(csv, "timing.json")  # not written when the run failed
     timing = json.loads(path.read_text()) if path.exists() else {
         "lateness_ms": {"p99": math.nan}, "misses": math.nan, "cycle_ms": {"p99": math.nan}}
     return {"p99_ms": float(np.percentile(late, 99)), "p50_ms": float(np.percentile(late, 50)),

@@ -1,5 +1,5 @@
 """The paper's comparison on the in-process loop, reference R1: 40000 counts/rev, 12-bit
-DAC, 40 s, RMS of the true position error over t in [20, 40] s (DESIGN.md section 6).
+DAC, 40 s, RMS of the true position error over t in [20, 40] s (docs/benchmark.md).
 R2 and R3 are in test_benchmark_references.py, the second seed of the network in
 test_benchmark_second_seed.py (three files, so that both cores share the 50 runs).
 
@@ -11,6 +11,10 @@ import pytest
 
 from benchmark_runs import SCENARIOS, check_estimates_stay_inside_their_ranges, check_oracle_is_the_floor, run
 from benchmark_runs import table as runs_table
+
+# make test-fast leaves these out; a table's runs are computed in its first test's set-up: at
+# load average 15 on 2 cores R2/R3's 24 runs took more than the suite's 600 s per test
+pytestmark = [pytest.mark.benchmark, pytest.mark.timeout(1800)]
 
 
 @pytest.fixture(scope="module")

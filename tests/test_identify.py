@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
+import socket
 
 import numpy as np
 import pytest
@@ -31,7 +31,6 @@ from orchestrator.identify.static import HoldPoints, fit_static, static_map
 from orchestrator.study.experiment import metrics, run_values
 from orchestrator.study.runner import run_closed_loop
 
-ROOT = Path(__file__).resolve().parent.parent
 S2 = {"plant.friction_scale": 1.4}
 #: a shorter experiment (about 50 s instead of 89 s) for the tests whose point is not accuracy
 FAST = {"experiment.n_speeds": 8, "experiment.window_time": 0.6,
@@ -42,19 +41,6 @@ def true_friction(scenario: str = "S2") -> dict[str, float]:
     """The plant's true friction: the oracle's nominal model of the scenario."""
     values = run_values(scenario, "R1", "oracle")
     return {k: values[f"controller.{k}"] for k in PARAMETERS}
-
-
-@pytest.fixture(scope="module")
-def system(tmp_path_factory) -> Path:
-    shipped = ROOT / "systems" / "ballscrew.ssp"
-    if shipped.exists():
-        return shipped
-    from fmus.build import build_all
-    from orchestrator.study.systems import build_system
-
-    out = tmp_path_factory.mktemp("identify_system")
-    build_all(out / "dist")
-    return build_system(out / "dist", out / "ballscrew.ssp")
 
 
 @pytest.fixture(scope="module")
@@ -107,9 +93,9 @@ def test_controller_ssv_parses_and_holds_the_nominal_model(s2):
     plant = read_ssv(s2.out / "plant.ssv").values
     assert {k: plant[k] for k in PARAMETERS} == pytest.approx(s2.parameters, rel=1e-15)
     assert plant["friction_scale"] == 1.0 and plant["T_s_scale"] == 1.0  # the values are the friction itself
-    # both sets are valid parameter records of the models they are for
-    PlantParams.from_flat(plant)
-    LuGreParams(**ps.values)
+    # both sets are valid parameter records of the models they are for, and the plant's set
+    # makes its true friction (no scale factor, no drift, at any time) the identified one
+    assert PlantParams.from_flat(plant).true_friction(100.0) == LuGreParams(**ps.values)
 
 
 def test_fit_json_and_report(s2):
@@ -313,13 +299,13 @@ def test_presliding_simulation_equals_the_plant_and_the_linear_limit():
     for uk in u:
         plant.update(plant.t, [uk], 1e-3)
         q_plant.append(plant.q)
-    q = simulate_position(u, 1e-3, 0.246, **f)
-    assert np.max(np.abs(q - q_plant)) < 1e-7  # the same scheme at a coarser sub-step
+    q = simulate_position(u, 1e-3, 0.246, f)
+    assert np.max(np.abs(q - q_plant)) < 1e-7  # the same sub-step, coarser
     # tiny torques: the mass-spring-damper J x'' + (sigma_1 + sigma_2) x' + sigma_0 x = u (lsim, ZOH input)
     small = 1e-4 * np.sin(2 * np.pi * 3.0 * t)
     sys = signal.lti([1.0], [0.246, f["sigma_1"] + f["sigma_2"], f["sigma_0"]])
     _, x, _ = signal.lsim(sys, small, t, interp=False)
-    q_small = simulate_position(small, 1e-3, 0.246, **f)
+    q_small = simulate_position(small, 1e-3, 0.246, f)
     assert np.max(np.abs(q_small[:-1] - x[1:])) < 0.01 * np.max(np.abs(x))
 
 
@@ -339,6 +325,26 @@ def test_static_fit_recovers_a_known_map_from_noisy_points():
     assert 0.3 < fit.chi2_reduced < 3.0
 
 
+def test_the_uncertainty_of_each_parameter_matches_the_bootstrap_spread_of_the_same_fit():
+    # the fit's unknowns are (T_c, T_s - T_c, q_dot_s, sigma_2); T_s is derived, so its
+    # Jacobian standard deviation carries var(T_c) + var(dT) + 2 cov(T_c, dT). The reference:
+    # the spread of 400 refits to redrawn points (seeded). Both estimate the same spread; with
+    # 400 draws a standard deviation is known to about 4 %, so 20 % is 5 of those (measured:
+    # ratios 1.00-1.15). Leaving out the covariance term makes T_s's 1.5x too large here.
+    rng = np.random.default_rng(1)
+    true = dict(T_c=0.09, T_s=0.12, q_dot_s=0.04, sigma_2=0.02)
+    speeds = np.geomspace(0.004, 1.0, 12)
+    v_ref = np.ravel(np.column_stack([speeds, -speeds]))
+    se = np.full(v_ref.size, 2e-4)
+    T = static_map(v_ref, **true) + se * rng.standard_normal(v_ref.size)
+    fit = fit_static(HoldPoints(v_ref, v_ref.copy(), T, se), seed=3, bootstrap=400)
+    for i, k in enumerate(("T_c", "T_s", "q_dot_s", "sigma_2")):
+        assert fit.std_jacobian[k] == pytest.approx(fit.std_bootstrap[k], rel=0.2), k
+        assert fit.cov[i, i] == pytest.approx(fit.std_bootstrap[k] ** 2, rel=1e-9), k
+    lo, hi = fit.ci95["T_s"]  # T_s is close to normal here: the 95 % interval is about +-1.96 std
+    assert hi - lo == pytest.approx(2 * 1.96 * fit.std_bootstrap["T_s"], rel=0.2)
+
+
 # -- the command line's side --------------------------------------------------------------------
 
 def test_command_line_options_and_entry_point(system, tmp_path, capsys):
@@ -350,9 +356,11 @@ def test_command_line_options_and_entry_point(system, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert all(k in printed for k in PARAMETERS) and "report.md" in printed
     assert set(json.loads((tmp_path / "parameters.json").read_text())) == set(PARAMETERS)
-    args.rig = "udp://127.0.0.1:9"  # no rig there: the adapter says so in one line (exit status 2)
-    with pytest.raises(UsageError, match="no DCP rig answers at udp://127.0.0.1:9"):
-        main_identify(args)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:  # held, never answers: no rig there
+        silent.bind(("127.0.0.1", 0))
+        args.rig = f"udp://127.0.0.1:{silent.getsockname()[1]}"  # the adapter says so in one line (exit status 2)
+        with pytest.raises(UsageError, match=f"no DCP rig answers at {args.rig}"):
+            main_identify(args)
 
 
 def test_the_inertia_assumed_is_the_controllers_unless_set(system):

@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orchestrator.cosim.outputs import meta_path, sibling
+
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 CHROMIUM = "/usr/bin/chromium"
@@ -101,12 +103,6 @@ def read(path: Path):
     from fmpy.util import read_csv
 
     return read_csv(str(path))
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def request(url: str, method: str = "GET", headers: dict | None = None, body: bytes | None = None) -> int:
@@ -219,7 +215,7 @@ def stopped_hil(system, browser, tmp_path_factory):
     """``cosim hil --scope`` against the virtual rig, stopped from the page after 1 s."""
     tmp = tmp_path_factory.mktemp("hil")
     rig_log, out = tmp / "rig.csv", tmp / "hil.csv"
-    rig = subprocess.Popen([sys.executable, "-m", "orchestrator", "rig", "--listen", f"udp://127.0.0.1:{free_port()}",
+    rig = subprocess.Popen([sys.executable, "-m", "orchestrator", "rig", "--listen", "udp://127.0.0.1:0",
                             "--log", str(rig_log), "--once"], env=ENV, cwd=ROOT, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
     try:
@@ -264,7 +260,7 @@ def test_stop_control_ends_a_hil_run_like_ctrl_c(stopped_hil):
     assert "stopped by SIGINT" in r["message"] and "130" in r["message"]
     rows = read(r["rig_log"])  # the rig's own record: the last command in force is 0 V, amplifier off
     assert rows["dac_code"][-1] == 0 and rows["enable"][-1] == 0 and rows["torque"][-1] == 0.0
-    meta = json.loads(r["out"].with_suffix(".meta.json").read_text())
+    meta = json.loads(meta_path(r["out"]).read_text())
     assert meta["status"] == "interrupted" and meta["signal"] == "SIGINT"
     log = read(r["out"])  # the log is kept, readable, up to the stop
     assert 1.0 < log["time"][-1] < 300.0  # stopped, not completed
@@ -273,7 +269,7 @@ def test_stop_control_ends_a_hil_run_like_ctrl_c(stopped_hil):
 def test_hil_page_shows_the_loops_timing_as_the_report_has_it(stopped_hil):
     r = stopped_hil
     assert {"timing", "histogram", "counts", "status"} <= set(r["charts"])
-    report = json.loads(r["out"].with_suffix(".timing.json").read_text())
+    report = json.loads(sibling(r["out"], "timing.json").read_text())
     late = r["final"]["lateness"]
     # every sample passed through the page's statistics: the same percentiles as the run's report
     assert late["n"] == report["samples"]
@@ -380,7 +376,7 @@ def test_bad_scope_input_is_one_line_and_exit_2_before_anything_runs(system, tmp
     _one_line(_in_process(capsys, "run", system, "--scope", "10.11.12.13:8050"), "--scope-remote")
     _one_line(_in_process(capsys, "run", system, "--scope", "no-port"), "[HOST:]PORT")
     _one_line(_in_process(capsys, "run", system, "--scope", "nohost.invalid:8050"), "not an address of this machine")
-    assert not out.exists() and not out.with_suffix(".meta.json").exists()
+    assert not out.exists() and not meta_path(out).exists()
     busy.close()
     (tmp_path / "table.csv").write_text('"run","status"\n1,ok\n')
     _one_line(_in_process(capsys, "scope", tmp_path / "table.csv"), "is not a run")

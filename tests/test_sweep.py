@@ -1,10 +1,12 @@
 """cosim sweep: studies on local processes and on a Dask cluster, failures, resume, Ctrl-C."""
 from __future__ import annotations
 
+import collections
 import csv
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -12,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.cosim.executors import LocalExecutor
+from orchestrator.cosim.executors import LocalExecutor, Task
 from orchestrator.study.sweep import Study, sweep
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -52,22 +54,36 @@ def test_a_study_runs_every_sample_and_mode_reproducibly(system, tmp_path):
 
 
 def test_a_failed_run_is_recorded_and_the_others_go_on(system, tmp_path):
+    # the network's input overflows at the first step with q_scale = 1e-160: a run that fails while stepping
+    study = Study(system=str(system), vary={"estimator.q_scale": [1e-160, 0.1]}, levels={"estimator.q_scale": True},
+                  modes=["ABFORO"], design="grid", stop_time=1.0)
+    summary = sweep(study, tmp_path / "f", jobs=2, show_progress=False)
+    got = {float(r["estimator.q_scale"]): r for r in rows(tmp_path / "f")}
+    assert got[1e-160]["status"] == "failed" and "estimator" in got[1e-160]["message"]
+    assert got[0.1]["status"] == "completed" and summary["failed"] == 1
+
+
+def test_a_value_out_of_range_is_refused_before_any_run(system, tmp_path):
+    from orchestrator.cosim.errors import UsageError
+
     study = Study(system=str(system), vary={"plant.J": [-1.0, 0.246]}, levels={"plant.J": True}, modes=["ABFO"],
                   design="grid", stop_time=1.0)
-    summary = sweep(study, tmp_path / "f", jobs=2, show_progress=False)
-    got = {float(r["plant.J"]): r for r in rows(tmp_path / "f")}
-    assert got[-1.0]["status"] == "failed" and "J = -1" in got[-1.0]["message"]
-    assert got[0.246]["status"] == "completed" and summary["failed"] == 1
+    with pytest.raises(UsageError, match="J = -1"):
+        sweep(study, tmp_path / "f", jobs=2, show_progress=False)
+    assert not (tmp_path / "f").exists()
 
 
 def test_a_killed_run_takes_only_itself_down():
-    results = dict((k, (ok, v)) for k, ok, v in LocalExecutor(2).run([(os.getpid, ()), (_kill_self, ()),
-                                                                      (os.getpid, ())]))
-    assert results[0][0] and results[2][0]
-    assert results[1] == (False, "the run's process died (killed by SIGKILL)")
+    results = {o.index: o for o in LocalExecutor(2).run([Task(_pid), Task(_kill_self), Task(_pid)])}
+    assert results[0].ok and results[2].ok
+    assert results[1][1:] == ("failed", "the run's process died (killed by SIGKILL)")
 
 
-def _kill_self():
+def _pid(progress):
+    return os.getpid()
+
+
+def _kill_self(progress):
     os.kill(os.getpid(), signal.SIGKILL)
 
 
@@ -122,10 +138,31 @@ def test_study_file_and_bad_input(system, tmp_path):
                        timeout=120)
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "t" / "study.json").read_text())["study"]["levels"]["plant.dac_bits"] is True
-    for args, message in ((["--vary", "plant.x=2:1"], "LOW < HIGH"), (["--mode", "XY", "--vary", "plant.J=0.2:0.3"],
-                                                                       "--mode 'XY'"),
-                          (["--vary", "plant.J=0.2:0.3", "--executor", "dask://127.0.0.1:9"], "no Dask scheduler")):
-        r = subprocess.run([sys.executable, "-m", "orchestrator", "sweep", str(system), *args, "--out",
-                            str(tmp_path / "bad")], env=ENV, cwd=ROOT, capture_output=True, text=True, timeout=120)
-        lines = r.stderr.strip().splitlines()
-        assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr
+    with socket.socket() as nobody:  # bound, never listening (held: no scheduler can take the port meanwhile)
+        nobody.bind(("127.0.0.1", 0))
+        no_scheduler = f"dask://127.0.0.1:{nobody.getsockname()[1]}"
+        for args, message in ((["--vary", "plant.x=2:1"], "LOW < HIGH"),
+                              (["--mode", "XY", "--vary", "plant.J=0.2:0.3"], "--mode 'XY'"),
+                              (["--vary", "plant.J=0.2:0.3", "--executor", no_scheduler], "no Dask scheduler")):
+            r = subprocess.run([sys.executable, "-m", "orchestrator", "sweep", str(system), *args, "--out",
+                                str(tmp_path / "bad")], env=ENV, cwd=ROOT, capture_output=True, text=True,
+                               timeout=120)
+            lines = r.stderr.strip().splitlines()
+            assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr
+
+
+@pytest.mark.parametrize("samples", [3, 30])
+def test_a_latin_hypercube_gives_every_level_equally_often_and_every_stratum_once(samples):
+    # the design's definition, counted: with n samples each of the n equal strata of a range
+    # holds exactly one sample, and each of the k levels of a discrete factor (n a multiple
+    # of k) appears n / k times, the lowest and the highest as often as the middle one
+    study = Study(system="unused.ssp", vary={"plant.dac_bits": [10.0, 12.0, 14.0], "plant.friction_scale": [0.8, 1.4],
+                                             "plant.J_load": [0.0, 0.05, 0.1]},
+                  levels={"plant.dac_bits": True, "plant.J_load": True}, samples=samples, seed=11)
+    table = study.samples_table()
+    assert len(table) == samples
+    for name in ("plant.dac_bits", "plant.J_load"):
+        counts = collections.Counter(row[name] for row in table)
+        assert sorted(counts) == study.vary[name] and set(counts.values()) == {samples // 3}, (name, counts)
+    strata = sorted(int((row["plant.friction_scale"] - 0.8) / 0.6 * samples) for row in table)
+    assert strata == list(range(samples))

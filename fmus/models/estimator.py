@@ -1,5 +1,5 @@
 """The lumped-uncertainty estimator: DEKF-trained recurrent network with a disturbance
-observer (paper section 3, Fig. 4; DESIGN.md section 3).
+observer (paper section 3, Fig. 4; docs/models.md, the estimator).
 
 Each sample n, with measured q(n), q_dot(n):
 
@@ -42,9 +42,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from .paper import inertia
 from .contract import Input, Model, Output
 from .dob import DisturbanceObserver, DobParams
+from .nominal import NominalParams
 from .errors import InputError, ParameterError
 from .params import Params, group, param
 from .projection import ForgettingRls
@@ -56,10 +56,11 @@ __all__ = ["EstimatorParams", "DekfRnnEstimator"]
 @dataclasses.dataclass(frozen=True)
 class EstimatorParams(Params):
     """Estimator settings. Defaults tuned in the closed loop (R1, 40000 counts/rev,
-    12-bit DAC; tests/test_estimator.py and the README give the numbers):
+    12-bit DAC; tests/test_estimator.py and docs/models.md give the numbers):
 
-    - the DOB cutoff is 20 rad/s, below DESIGN.md's 50: J s^2 Q(s) amplifies encoder
-      quantization by omega^3, and the network only needs the slow, systematic part;
+    - the DOB cutoff is 20 rad/s, below the ~50 rad/s a third-order Q(s) allows at
+      40000 counts/rev: J s^2 Q(s) amplifies encoder quantization by omega^3, and the
+      network only needs the slow, systematic part;
     - the target is the DOB estimate with its least-squares fit on the friction
       regressors taken out (orthogonalize = 1, module docstring), fitted over a memory
       of 100 s (longer than the benchmark: a fixed combination of the regressors; with
@@ -79,7 +80,7 @@ class EstimatorParams(Params):
 
     network: RnnParams = group(RnnParams, default=RnnParams(n_inputs=2, R=1e-2, init_scale=0.02),
                                ranges={"n_inputs": {"ge": 2, "le": 2}})
-    J: float = inertia("inertia in the disturbance observer")
+    nominal: NominalParams = group(NominalParams, only=("J",), describe="{} (in the disturbance observer)")
     dob: DobParams = group(DobParams, prefix="dob_", default=DobParams(omega=20.0))
     q_dot_scale: float = param(0.1, "rad/s", "network input q_dot / q_dot_scale", gt=0.0)
     q_scale: float = param(0.1, "rad", "network input q / q_scale", gt=0.0)
@@ -131,7 +132,7 @@ class DekfRnnEstimator(Model):
         T = self.nominal_step
         self.learner = RnnDekfLearner(p.network)
         self.learner.learning = bool(p.learning)
-        self.dob = DisturbanceObserver(p.dob, T, J=p.J, extra=2 + 3)  # + the network's inputs and the regressors
+        self.dob = DisturbanceObserver(p.dob, T, J=p.nominal.J, extra=2 + 3)  # + the network's inputs and the regressors
         self.projection = ForgettingRls(3, math.exp(-T / p.projection_memory), p.projection_p0)
         self.started = False
         self.innovation = 0.0

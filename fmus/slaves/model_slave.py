@@ -7,24 +7,26 @@ module). Unchanged, the file runs in the source tree against ``fmus.models``. Th
 FMI-independent part (load checks, errors, get/set, state) is :mod:`.core`, shared
 with the FMI 3.0 slave (model_slave3.py).
 
-Behaviour of pythonfmu 0.7.0's C++ layer that shapes this class (measured, see
-tests/test_fmus.py and DESIGN.md section 8):
+The class is the FMI 2.0 table (:data:`FMI`: pythonfmu's enums and variable classes)
+over :class:`.core.SlaveCore`, which holds everything, for both versions. On Linux the
+FMU's library is ours (fmus/native): a setter refused returns fmi2Error, an exception
+out of the slave is fmi2Error with its traceback logged, every warning and error reaches
+the host's logger whether logging is on or not. Where the build found no C compiler it
+is pythonfmu 0.7.0's (and always on Windows), whose behaviour shaped the rest (measured,
+tests/test_native.py; docs/fmus.md, "Logging and errors"):
 
-* A Python exception in any callback becomes fmi2Fatal (its repr is logged with status
-  fatal); after a second one the instance is corrupt and a later call (fmi2Terminate)
-  crashed the process. So nothing is raised after instantiation: the message is
-  logged with status error, the instance remembers it, and every later ``do_step``
-  logs it again and returns False, which the C++ layer turns into fmi2Discard. Setters
-  and ``exit_initialization_mode`` cannot return a status through pythonfmu (its C++
-  layer returns fmi2OK whenever the Python call returns): they log the error, return,
-  and the next fmi2DoStep is refused. A failure to load (:func:`.core.prepare`, the
-  isolation check) raises :class:`.core.LoadError`: fmi2Instantiate returns NULL.
-* Log messages reach the host only when it instantiates with ``loggingOn = fmi2True``
-  (or enables debug logging, with no categories or the message's category); otherwise
-  pythonfmu drops every message, errors included: load failures also go to stderr.
-  Messages are passed to the host's logger as printf formats, so a ``%`` is doubled.
-* fmi2Reset makes a new instance of this class (pythonfmu calls ``__init__`` again):
-  every variable back at its start value, as after fmi2Instantiate.
+* A Python exception in any callback becomes fmi2Fatal; after a second one the instance
+  is corrupt. So nothing is raised after instantiation: the message is logged with
+  status error, the instance remembers it, and every later ``do_step`` logs it again and
+  returns False (fmi2Discard). Its setters and ``exit_initialization_mode`` return
+  fmi2OK whenever the Python call returns. A failure to load (:func:`.core.prepare`,
+  the isolation check, the GUID check) raises :class:`.core.LoadError`:
+  fmi2Instantiate returns NULL.
+* It drops every message, errors included, unless the host instantiates with
+  ``loggingOn = fmi2True``: load failures also go to stderr under it.
+* Both libraries pass messages to the host's logger as printf formats: a ``%`` is doubled.
+* fmi2Reset makes a new instance of this class (``__init__`` again): every variable back
+  at its start value, as after fmi2Instantiate.
 * The FMU state is whatever Python object ``_get_fmu_state`` returns; here a JSON text of
   :meth:`ModelInstance.state` (every internal state, not only the registered variables;
   floats written with repr, so a round trip is exact).
@@ -58,8 +60,15 @@ from pythonfmu.variables import Integer, Real  # noqa: E402
 _models = importlib.import_module(MODELS_PACKAGE)
 _errors = importlib.import_module(MODELS_PACKAGE + ".errors")
 
-_CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
-              "output": Fmi2Causality.output}
+#: what FMI 2.0 and pythonfmu name differently from FMI 3.0 (model_slave3.py has the other table)
+FMI = _core.FmiTable(
+    version=2, library=pythonfmu,
+    status=(Fmi2Status.ok, Fmi2Status.warning, Fmi2Status.discard, Fmi2Status.error, Fmi2Status.fatal),
+    causality={"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input, "output": Fmi2Causality.output},
+    variability=(Fmi2Variability.tunable, Fmi2Variability.fixed, Fmi2Variability.continuous,
+                 Fmi2Variability.discrete),
+    initial_exact=Fmi2Initial.exact, kinds={"Real": (Real, "Real"), "Integer": (Integer, "Integer")},
+    printf_log=True)
 # what this FMU runs, for the isolation check (none in the source tree, nor in a builder's
 # private import of this script)
 _LOADED = [] if MODELS_PACKAGE == "fmus.models" or __name__ not in sys.modules else [
@@ -69,50 +78,13 @@ _LOADED = [] if MODELS_PACKAGE == "fmus.models" or __name__ not in sys.modules e
 class ModelSlave(_core.SlaveCore, Fmi2Slave):
     """FMI 2.0 co-simulation slave around one ``fmus.models.ModelInstance``."""
 
-    models, errors, fmi_version, build_hash = _models, _errors, 2, BUILD_HASH
-    STATUS = (Fmi2Status.ok, Fmi2Status.warning, Fmi2Status.discard, Fmi2Status.error, Fmi2Status.fatal)
+    models, errors, fmi, build_hash, identifier, loaded = _models, _errors, FMI, BUILD_HASH, MODEL_IDENTIFIER, _LOADED
 
     def __init__(self, **kwargs):
-        identifier = kwargs.pop("model_identifier", None) or MODEL_IDENTIFIER
+        token, layer = kwargs.pop("fmi_token", None), kwargs.pop("fmi_layer", None)  # from our library only
+        setup = {"model_identifier": kwargs.pop("model_identifier", None)}
         super().__init__(**kwargs)
-        _core.prepare(identifier, self.resources, fmi_version=2)  # this FMU's own build_info
-        _core.check_isolation(self.resources, _LOADED, identifier, BUILD_HASH, fmi_version=2)
-        self._setup_core(identifier)
-        self._warn_pythonfmu(pythonfmu)
-        for v in self.instance.variables:
-            if v.causality == "parameter":
-                variability = Fmi2Variability.tunable if v.name in self.tunable else Fmi2Variability.fixed
-                initial = None
-            else:
-                variability = Fmi2Variability.continuous if v.type == "Real" else Fmi2Variability.discrete
-                initial = Fmi2Initial.exact if v.causality == "output" else None
-            kind = Real if v.type == "Real" else Integer
-            self.register_variable(kind(v.name, causality=_CAUSALITY[v.causality], variability=variability,
-                                        initial=initial, description=v.description, start=v.start))
+        self._setup(setup, token, layer)
 
-    def log(self, msg, status=Fmi2Status.ok, category=None, debug=None):
-        # the C++ layer hands messages to the host's logger as printf formats
-        super().log(str(msg).replace("%", "%%"), status, category)
-
-    # -- variable access ---------------------------------------------------------
-    def get_real(self, vrs):
-        return self._get(self.reals, "Real", vrs, float("nan"))
-
-    def get_integer(self, vrs):
-        return self._get(self.integers, "Integer", vrs, 0, int)
-
-    def set_real(self, vrs, values):
-        self._set(self.reals, "Real", vrs, values)
-
-    def set_integer(self, vrs, values):
-        self._set(self.integers, "Integer", vrs, [int(v) for v in values])
-
-    # -- life cycle --------------------------------------------------------------
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self.start_time = float(start_time)
-
-    def exit_initialization_mode(self):
-        self._initialize()
-
-    def do_step(self, current_time, step_size):
-        return self._step(current_time, step_size)
+    get_real, get_integer = _core.SlaveCore.get_reals, _core.SlaveCore.get_integers
+    set_real, set_integer = _core.SlaveCore.set_reals, _core.SlaveCore.set_integers

@@ -8,8 +8,9 @@ import os
 import sys
 
 from orchestrator.cosim import signals
+from orchestrator.frontdoor import Command
 
-__all__ = ["add_scope_options", "scope_for", "add_scope_command"]
+__all__ = ["add_scope_options", "check_scope_option", "scope_for", "COMMAND"]
 
 
 def add_scope_options(parser: argparse.ArgumentParser) -> None:
@@ -36,26 +37,42 @@ def scope_for(args: argparse.Namespace, kind: str):
                       extra=HIL_COLUMNS if kind == "hil" else (), announce=lambda line: print(line, flush=True))
 
 
-def add_scope_command(sub) -> None:
-    p = sub.add_parser("scope", help="the scope's page on recorded runs: zoom, pan, pick signals, overlay runs")
+def _add_scope(p: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", metavar="RESULT.csv|DIR",
                    help="a run's CSV (cosim run, hil or shadow), another to overlay, or a results folder")
     p.add_argument("--port", default="0", metavar="[HOST:]PORT", help="where to serve (default: a free port on "
                                                                       "127.0.0.1; the address is printed)")
     p.add_argument("--remote", action="store_true",
                    help="allow an address other than loopback (the page then needs the token in its URL)")
-    p.set_defaults(func=_cmd_scope)
 
 
-def _cmd_scope(args: argparse.Namespace) -> int:
-    from .address import bind
+def check_scope_option(args: argparse.Namespace) -> None:
+    """``--scope [HOST:]PORT`` of run and hil, before any work (nothing is bound yet)."""
+    if getattr(args, "scope", None) is not None:
+        from .address import parse_address
+        from .server import check_page
+
+        check_page()
+        parse_address(args.scope, "--scope")
+
+
+def _check_scope(args: argparse.Namespace):
+    """The page's files, the address's form and every run, read before anything is served."""
+    from .address import parse_address
     from .runs import load_runs
-    from .server import Security, check_page, serve
-    from .views import VIEWS, rig_conventions
+    from .server import check_page
 
     check_page()
+    parse_address(args.port, "--port")
+    return load_runs(args.runs)
+
+
+def _cmd_scope(args: argparse.Namespace, runs) -> int:
+    from .address import bind
+    from .server import Security, serve
+    from .views import VIEWS, rig_conventions
+
     address = bind(args.port, remote=args.remote, option="--port", remote_flag="--remote")
-    runs = load_runs(args.runs)
     conventions = rig_conventions()
     described = [r.describe(conventions["histogram_edges_ms"]) for r in runs]
     state = {"security": Security(address.port, address.token), "runs": runs,
@@ -69,3 +86,7 @@ def _cmd_scope(args: argparse.Namespace) -> int:
 
     asyncio.run(run())
     return signals.exit_status(signals.requested())
+
+
+COMMAND = Command("scope", "the scope's page on recorded runs: zoom, pan, pick signals, overlay runs", _add_scope,
+                  _cmd_scope, _check_scope, stopped="the page's server is closed; the runs' files are untouched")

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from orchestrator.cosim.errors import UsageError
+from orchestrator.cosim.outputs import meta_path, sibling
 
 from .views import derive
 
@@ -144,8 +145,8 @@ def read_run(path: Path, label: str | None = None) -> Run:
     except (OSError, UnicodeDecodeError) as exc:
         raise UsageError(f"{path} is not a run (not a text CSV: {getattr(exc, 'strerror', None) or exc})") from None
     columns, data = _parse(path, text)
-    meta = _read_json(path.with_suffix(".meta.json"))
-    timing = _read_json(path.with_suffix(".timing.json"))
+    meta = _read_json(meta_path(path))
+    timing = _read_json(sibling(path, "timing.json"))
     extra, values = derive(columns, data)
     if extra:
         columns, data = columns + extra, np.hstack([data, values])
