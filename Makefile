@@ -11,10 +11,22 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# the scope's page: uPlot from npm, pinned by package-lock.json (npm ci), served from node_modules
+WEB := orchestrator/scope/web
+UPLOT := $(WEB)/node_modules/uplot/dist/uPlot.iife.min.js
 
-.PHONY: run test test-fast bench mutate setup clean
+.PHONY: run test test-fast bench mutate setup clean chromium
 
-setup: $(STAMP)
+setup: $(STAMP) $(UPLOT) chromium
+
+$(UPLOT): $(WEB)/package-lock.json
+	cd $(WEB) && npm ci --no-audit --no-fund --loglevel=error
+	touch $(UPLOT)
+
+# the browser tests' chromium (Debian's), when missing and apt-get is there; playwright drives it
+chromium:
+	@command -v chromium >/dev/null 2>&1 || ! command -v apt-get >/dev/null 2>&1 || \
+		{ apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -34,12 +46,12 @@ PYTEST = $(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reord
 ORDER = $(if $(SEED),--randomly-seed=$(SEED),-p no:randomly)
 FAST = -m "not benchmark and not soak and not slow"
 
-test: $(STAMP)
+test: setup
 	$(BIN)/cosim build
 	@echo "test order: $(if $(SEED),pytest-randomly seed $(SEED) (make test SEED=$(SEED) repeats it),as written)"
 	$(PYTEST) $(ORDER) $(ARGS)
 
-test-fast: $(STAMP)
+test-fast: setup
 	$(BIN)/cosim build
 	@echo "test order: $(if $(SEED),pytest-randomly seed $(SEED) (make test-fast SEED=$(SEED) repeats it),as written)"
 	$(PYTEST) $(ORDER) $(FAST) $(ARGS)
@@ -54,4 +66,4 @@ mutate: $(STAMP)
 	$(BIN)/python bench/mutate.py
 
 clean:
-	rm -rf $(VENV) fmus/dist results
+	rm -rf $(VENV) fmus/dist results $(WEB)/node_modules

@@ -82,6 +82,9 @@ def _add_hil(p: argparse.ArgumentParser) -> None:
                         "or stop in the safe state (abort)")
     p.add_argument("--priority", type=_priority, default=50,
                    help="SCHED_FIFO priority when permitted (0: none; default 50)")
+    from orchestrator.scope.cli import add_scope_options
+
+    add_scope_options(p)
 
 
 def _check_hil(args) -> dict:
@@ -96,6 +99,9 @@ def _check_hil(args) -> dict:
         stop_time=args.stop_time, step=step, parameter_sets=args.parameter_set or [], record=_record(args),
         overrides={f"{args.component}.overrun": OVERRUN_POLICIES[args.overrun], **overrides}, output=args.output,
         replace={args.component: _rig_shape}))
+    from orchestrator.scope.cli import check_scope_option
+
+    check_scope_option(args)
     return overrides
 
 
@@ -105,13 +111,15 @@ def _record(args):
 
 def _cmd_hil(args: argparse.Namespace, overrides: dict) -> int:
     from orchestrator.cosim.system import exit_status
+    from orchestrator.scope.cli import scope_for
 
     from .hil import run_hil
 
-    result, info = run_hil(args.system, args.rig, component=args.component, stop_time=args.stop_time, step=args.step,
-                           parameter_sets=args.parameter_set or [], overrides=overrides,
-                           output=args.output, record=_record(args), overrun=args.overrun,
-                           priority=args.priority or None, warn=lambda line: print(line, file=sys.stderr))
+    with scope_for(args, "hil") as tap:
+        result, info = run_hil(args.system, args.rig, component=args.component, stop_time=args.stop_time,
+                               step=args.step, parameter_sets=args.parameter_set or [], overrides=overrides,
+                               output=args.output, record=_record(args), overrun=args.overrun,
+                               priority=args.priority or None, warn=lambda line: print(line, file=sys.stderr), tap=tap)
     print(f"{info['status']}: {info['steps']} steps of {info['step']:g} s on the rig at {args.rig} "
           f"in {info['wall_time_s']:.2f} s wall")
     files = info.get("files")

@@ -77,6 +77,9 @@ def _add_run(p: argparse.ArgumentParser) -> None:
                    help="run the FMUs (default) or the same models in process")
     p.add_argument("--max-steps", type=positive_int, default=10**9,
                    help="refuse longer runs (default 1e9 steps, about a day)")
+    from .scope.cli import add_scope_options
+
+    add_scope_options(p)
 
 
 def _check_run(args) -> Any:
@@ -88,14 +91,19 @@ def _check_run(args) -> Any:
         record=args.record.split(",") if args.record else None, output=args.output, realtime=args.realtime,
         backend=args.backend, keep=False, max_steps=args.max_steps)
     check_run(args.system, options)
+    from .scope.cli import check_scope_option
+
+    check_scope_option(args)
     return options
 
 
 def _cmd_run(args, options) -> int:
     from .cosim.realtime import format_report
     from .cosim.system import exit_status, run_system
+    from .scope.cli import scope_for
 
-    result, info = run_system(args.system, options)
+    with scope_for(args, "run") as tap:
+        result, info = run_system(args.system, options, tap=tap)
     print(f"{info['status']}: {info['steps']} steps of {info['step']:g} s in {info['wall_time_s']:.2f} s wall "
           f"({info['algorithm']}, {info['backend']})")
     if info.get("realtime"):
@@ -254,8 +262,9 @@ def commands() -> list[Command]:
     from hardware.cli import COMMANDS as HARDWARE
 
     from .identify.cli import COMMAND as IDENTIFY
+    from .scope.cli import COMMAND as SCOPE
 
-    return [BUILD, RUN, COMPARE, SWEEP, *HARDWARE, IDENTIFY, DEMO]
+    return [BUILD, RUN, COMPARE, SWEEP, *HARDWARE, IDENTIFY, DEMO, SCOPE]
 
 
 def build_parser() -> argparse.ArgumentParser:

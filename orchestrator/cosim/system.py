@@ -107,7 +107,8 @@ class RunOptions:
     ``session(system, step)``: a context manager around initialization and stepping
     (the hardware adapter's real-time set-up and timing report), whose dict goes to
     ``info["hardware"]`` and ``<output>.timing.json``; ``max_steps``: a longer run is
-    refused before it starts, with its estimate.
+    refused before it starts, with its estimate; ``tap``: the live scope's
+    (:mod:`orchestrator.scope`), see :meth:`.master.Master.run`.
     """
 
     stop_time: float | None = None
@@ -125,6 +126,7 @@ class RunOptions:
     replace: Mapping[str, Callable[[str], Component]] = field(default_factory=dict)
     session: Callable | None = None
     max_steps: int = DEFAULT_MAX_STEPS
+    tap: Any = None
 
     @property
     def out(self) -> Path | None:
@@ -358,7 +360,7 @@ def _execute(path, opts: RunOptions, plan: RunPlan, outset: OutputFile | None):
             t0 = time.time()
             try:
                 result, stats = master.run(plan.start, plan.stop, opts.record, csv_path=csv, progress=opts.progress,
-                                           pacer=pacer, keep=opts.keep or opts.mat, sink=opts.sink)
+                                           pacer=pacer, keep=opts.keep or opts.mat, sink=opts.sink, tap=opts.tap)
             except CosimError as exc:  # what was recorded travels with it
                 failure, stats, result = exc, exc.stats, exc.result
                 info.update({"status": "failed", "error": getattr(stats, "error", None) or str(exc),
