@@ -71,7 +71,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     try:
         results = compare(scenarios, args.reference, overrides_from(args.set), args.out, args.system,
                           backend=args.backend, stop_time=args.stop_time, jobs=args.jobs,
-                          nominal=values_from_set_files(args.set_file))
+                          nominal=values_from_set_files(args.set_file), modes=args.mode)
     except (KeyboardInterrupt, signals.Stopped) as exc:
         print("cosim: compare interrupted; no results written", file=sys.stderr)
         return getattr(exc, "exit_status", 130)
@@ -206,12 +206,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _add_compare(sub) -> None:
-    from .study.experiment import REFERENCES, SCENARIOS
+    from .study.experiment import MODES, REFERENCES, SCENARIOS
 
-    p = sub.add_parser("compare", help="the paper's comparison: AB, ABFO, ABFORO, oracle per scenario")
+    p = sub.add_parser("compare", help="the paper's comparison: AB, ABFO, ABFORO, oracle, composite per scenario")
     p.add_argument("--scenario", choices=[*SCENARIOS, "all"], default="all")
     p.add_argument("--reference", choices=[*REFERENCES, "all"], default="R1",
                    help="R1 (default), R2, R3, or all: every reference in one report, DIR/<reference>/ each")
+    p.add_argument("--mode", default="all", metavar="MODE[,MODE...]",
+                   help=f"the modes to run, comma-separated, of {', '.join(MODES)} (default all)")
     p.add_argument("--set", action="append", metavar="COMP.VAR=VALUE", help="override for every run (repeatable)")
     p.add_argument("--set-file", action="append", metavar="[COMP=]FILE.ssv",
                    help="the nominal model every row but the oracle is told, e.g. results/identify/controller.ssv")

@@ -41,8 +41,12 @@ class FlippedController(BacksteppingController):
             r[self.flip] = -r[self.flip]
         return r
 
+    def composite_rates(self):
+        r = super().composite_rates()
+        return {k: -v for k, v in r.items()} if self.flip == "composite" else r
 
-def lyapunov_run(flip=None, dt=1e-4, T=4.0, network=False, trace=None):
+
+def lyapunov_run(flip=None, dt=1e-4, T=4.0, network=False, trace=None, mode=ABFORO, **more):
     """Matched plant and controller, ideal sensing, constant T_d.
 
     Returns V_4 (paper eq. 32) at every sample, with the true alphas
@@ -60,8 +64,8 @@ def lyapunov_run(flip=None, dt=1e-4, T=4.0, network=False, trace=None):
     f = pp.true_friction()
     a0, a3, a4 = f.sigma_0, f.sigma_0 * f.sigma_1, f.sigma_1 + f.sigma_2
     # adaptation gains 10x the defaults, so that every law moves V_4 visibly in 4 s
-    cp = ControllerParams(mode=ABFORO, alpha0_hat_0=0.8 * a0, alpha3_hat_0=1.2 * a3, alpha4_hat_0=0.9 * a4,
-                          gamma_0=2e5, gamma_3=2e7, gamma_4=500.0)
+    cp = ControllerParams(mode=mode, alpha0_hat_0=0.8 * a0, alpha3_hat_0=1.2 * a3, alpha4_hat_0=0.9 * a4,
+                          gamma_0=2e5, gamma_3=2e7, gamma_4=500.0, **more)
     ctrl = FlippedController(cp)
     ctrl.flip = flip
     plant = BallScrewPlant(pp, step=dt)
@@ -89,9 +93,12 @@ def lyapunov_run(flip=None, dt=1e-4, T=4.0, network=False, trace=None):
                 + (a4 - ctrl.alpha4_hat) ** 2 / (2 * cp.gamma_4)) - W
         if network:
             est.update(est.t, [plant.q, plant.q_dot, out.u, out.T_f_hat, *out.T_f_terms], dt)
-            if trace is not None:
-                trace.setdefault("T_d_hat", []).append(T_d_hat)
-                trace.setdefault("W", []).append(W)
+        if trace is not None:
+            trace.setdefault("T_d_hat", []).append(T_d_hat)
+            trace.setdefault("W", []).append(W)
+            if ctrl.friction_id is not None:
+                trace.setdefault("engaged", []).append(ctrl.friction_id.engaged)
+                trace.setdefault("alpha", []).append((ctrl.alpha0_hat, ctrl.alpha3_hat, ctrl.alpha4_hat))
         ctrl.update(ctrl.t, x, dt)
         advance(plant, out.u, dt)
     return V

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 from orchestrator.cosim import realtime
-from orchestrator.study.experiment import CLAIMS, evaluate_claims
+from orchestrator.study.experiment import CLAIMS, REFERENCES, SCENARIOS, evaluate_claims
 
 
 class FakeClock:
@@ -54,34 +54,64 @@ def test_a_late_step_is_an_overrun(monkeypatch):
     assert report["overruns"] == 1 and report["lateness_ms"]["max"] == pytest.approx(4.0, abs=0.01)
 
 
-def row(ab, abfo, abforo, oracle):
-    return {m: {"rms_error": v, "max_error": 0.0, "rms_u": 0.0}
-            for m, v in (("AB", ab), ("ABFO", abfo), ("ABFORO", abforo), ("oracle", oracle))}
+def row(ab, abfo, abforo, oracle, composite=None):
+    values = (("AB", ab), ("ABFO", abfo), ("ABFORO", abforo), ("oracle", oracle), ("composite", composite))
+    return {m: {"rms_error": v, "max_error": 0.0, "rms_u": 0.0} for m, v in values if v is not None}
 
 
 def test_claims_pass_and_fail_where_they_should():
     table = {
-        "S1": row(1.0, 0.4, 0.404, 0.407),  # ABFO 0.4x AB: pass; ABFORO exactly 1.01x ABFO: pass; oracle 1.0175x: pass
-        "S2": row(1.0, 0.6, 0.61, 0.5),     # ABFO 0.6x AB: FAIL; ABFORO 1.017x ABFO: FAIL
-        "S3": row(1.0, 0.5, 0.44, 0.45),    # exactly 0.5x: pass; ABFORO 0.88x: pass; oracle 1.023x the best: FAIL
-        "S4": row(1.0, 0.3, 0.22, 0.2),     # ABFORO 0.73x ABFO: FAIL against 0.7, pass against 1.01
+        "S1": row(1.0, 0.4, 0.404, 0.407, 0.408),  # ABFO 0.4x AB: pass; ABFORO exactly 1.01x ABFO: pass;
+                                                   # oracle 1.0175x: pass; composite 1.0025x oracle, 1.0099x ABFORO: pass
+        "S2": row(1.0, 0.6, 0.61, 0.5, 0.53),      # ABFO 0.6x AB: FAIL; ABFORO 1.017x ABFO: FAIL; composite 1.06x: FAIL
+        "S3": row(1.0, 0.5, 0.44, 0.45, 0.4455),   # exactly 0.5x: pass; oracle 1.023x the best: FAIL;
+                                                   # composite 0.99x oracle but 1.0125x ABFORO: FAIL
+        "S4": row(1.0, 0.3, 0.22, 0.2, 0.21),      # ABFORO 0.73x ABFO: FAIL against 0.7, pass against 1.01
     }
     got = {(c["scenario"], c["claim"]): c["passed"] for c in evaluate_claims(table, "R1")}
     assert got[("S1", "ABFO <= 0.5 x AB")] and got[("S1", "ABFORO <= 1.01 x ABFO")]
     assert not got[("S2", "ABFO <= 0.5 x AB")] and not got[("S2", "ABFORO <= 1.01 x ABFO")]
-    assert got[("S3", "ABFO <= 0.5 x AB")] and got[("S3", "ABFORO <= 0.9 x ABFO")]
+    assert got[("S3", "ABFO <= 0.5 x AB")]
     assert not got[("S4", "ABFORO <= 0.7 x ABFO")] and got[("S4", "ABFORO <= 1.01 x ABFO")]
     oracle = {s: p for (s, claim), p in got.items() if claim.startswith("oracle")}
     assert oracle == {"S1": True, "S2": True, "S3": False, "S4": True}
+    assert {s: p for (s, claim), p in got.items() if claim == "composite <= 1.05 x oracle"} == \
+        {"S1": True, "S2": False, "S3": True, "S4": True}
+    assert {s: p for (s, claim), p in got.items() if claim == "composite <= 1.01 x ABFORO"} == \
+        {"S1": True, "S2": True, "S3": False, "S4": True}
     ratios = {(c["scenario"], c["claim"]): c["ratio"] for c in evaluate_claims(table)}
     assert ratios[("S4", "ABFORO <= 0.7 x ABFO")] == pytest.approx(0.22 / 0.3, rel=1e-12)
-    assert ratios[("S3", "oracle lowest (within 2 %)")] == pytest.approx(0.45 / 0.44, rel=1e-12)
-    assert len(got) == len(CLAIMS) + 4 == 13
-    # S3's 0.9 is claimed on R1 only; every other claim is made on R2 and R3 too
+    # the oracle against the lowest of the paper's modes, not the composite's
+    assert ratios[("S3", "oracle <= 1.02 x min(AB, ABFO, ABFORO)")] == pytest.approx(0.45 / 0.44, rel=1e-12)
+    # on R1: 3 x ABFO vs AB + 4 x ABFORO vs ABFO + S4's 0.7 + 4 x oracle + 2 x 4 composite
+    assert len(got) == 3 + 4 + 1 + 4 + 8 == 20
+    # S4's 0.7 is claimed on R1 only (withdrawn on R2 and R3); every other claim is made there too
     other = {(c["scenario"], c["claim"]) for c in evaluate_claims(table, "R2")}
-    assert other == set(got) - {("S3", "ABFORO <= 0.9 x ABFO")}
+    assert other == set(got) - {("S4", "ABFORO <= 0.7 x ABFO")}
 
 
-def test_claims_only_for_the_scenarios_in_the_table():
+def test_the_withdrawn_claims_are_not_made():
+    # S4 <= 0.7 x ABFO on R2 and R3, S3 <= 0.9 x ABFO on R1: no longer claimed anywhere
+    table = {s: row(1.0, 0.3, 0.29, 0.28, 0.28) for s in ("S3", "S4")}
+    for reference in ("R1", "R2", "R3"):
+        claims = {(c["scenario"], c["claim"]) for c in evaluate_claims(table, reference)}
+        assert ("S3", "ABFORO <= 0.9 x ABFO") not in claims
+        assert (("S4", "ABFORO <= 0.7 x ABFO") in claims) == (reference == "R1")
+
+
+def test_claims_name_their_scenarios_and_references():
+    # a scenario or reference the claims do not name gets none (adding one to the tables
+    # does not silently give it every claim)
+    assert evaluate_claims({"S9": row(1.0, 1.0, 1.0, 1.0, 1.0)}) == []
+    assert evaluate_claims({"S1": row(1.0, 1.0, 1.0, 1.0, 1.0)}, "R9") == []
+    for c in CLAIMS:
+        assert c.scenarios and c.references and set(c.scenarios) <= set(SCENARIOS) and set(c.references) <= set(REFERENCES)
+
+
+def test_claims_only_for_the_scenarios_and_modes_in_the_table():
     got = evaluate_claims({"S4": row(1.0, 0.3, 0.1, 0.1)})
-    assert {c["scenario"] for c in got} == {"S4"} and len(got) == 3  # <= 1.01, <= 0.7, the oracle
+    # <= 1.01, <= 0.7, the oracle; no composite row: no composite claim
+    assert {c["scenario"] for c in got} == {"S4"} and len(got) == 3
+    # a selection of modes (cosim compare --mode): a claim against several modes uses those present
+    got = evaluate_claims({"S1": {m: v for m, v in row(1.0, 0.3, 0.2, 0.21, 0.2).items() if m in ("ABFORO", "oracle")}})
+    assert [(c["claim"], round(c["ratio"], 12)) for c in got] == [("oracle <= 1.02 x min(AB, ABFO, ABFORO)", 1.05)]

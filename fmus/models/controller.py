@@ -56,18 +56,19 @@ from typing import NamedTuple
 from .paper import K_AMP, K_T, V_MAX, inertia
 from .contract import Input, Model, Output
 from .friction import LuGre, LuGreParams, phi1
+from .identifier import FrictionIdentifier, IdentifierParams
 from .params import Params, group, param
 
-__all__ = ["ControllerParams", "BacksteppingController", "LawTerms", "AB", "ABFO", "ABFORO", "ORACLE"]
+__all__ = ["ControllerParams", "BacksteppingController", "LawTerms", "AB", "ABFO", "ABFORO", "ORACLE", "COMPOSITE"]
 
-AB, ABFO, ABFORO, ORACLE = 0, 1, 2, 3
+AB, ABFO, ABFORO, ORACLE, COMPOSITE = 0, 1, 2, 3, 4
 COMBINED, STATE_FEED_FORWARD = 0, 1  # oracle forms
 
 
 @dataclasses.dataclass(frozen=True)
 class ControllerParams(Params):
-    mode: int = param(ABFO, "1", "0 AB, 1 ABFO, 2 ABFORO, 3 oracle (ABFORO told the true friction model and T_d)",
-                      ge=0, le=3, integer=True)
+    mode: int = param(ABFO, "1", "0 AB, 1 ABFO, 2 ABFORO, 3 oracle (ABFORO told the true friction model and T_d), "
+                      "4 composite (ABFORO with composite adaptation)", ge=0, le=4, integer=True)
     oracle_form: int = param(COMBINED, "1", "oracle: 0 = the ABFORO law with the true model and T_d_ff; "
                              "1 = z_ff in place of the observers, no injection, no adaptation (former oracle)",
                              ge=0, le=1, integer=True)
@@ -98,6 +99,7 @@ class ControllerParams(Params):
     u_max: float = param(V_MAX * K_AMP * K_T, "N.m", "torque command saturation (actuator full scale)",
                          gt=0.0)
     sample_time: float = param(1e-3, "s", "control step assumed for the first sample (then: the last step size)", gt=0.0)
+    friction_id: IdentifierParams = group(IdentifierParams, prefix="id_", describe="composite mode: {}")
 
     # derived nominal values -------------------------------------------------
     @property
@@ -184,6 +186,12 @@ class BacksteppingController(Model):
         Output("T_f_z1_hat", "N.m", "term -alpha3_hat h z1_hat of T_f_hat (regressor of alpha3_hat)",
                ("q_d", "q_d_dot", "q", "q_dot", "z_ff")),
         Output("T_f_v_hat", "N.m", "term alpha4_hat q_dot of T_f_hat (regressor of alpha4_hat)", ("q_dot",)),
+        Output("alpha0_fit", "N.m/rad", "composite mode: the on-line least-squares fit of alpha_0 (0 in other modes)"),
+        Output("alpha3_fit", "N.m.s/rad2", "composite mode: the on-line least-squares fit of alpha_3 (0 in other modes)"),
+        Output("alpha4_fit", "N.m.s/rad", "composite mode: the on-line least-squares fit of alpha_4 (0 in other modes)"),
+        Output("composite_on", "1", "composite mode: 1 while the prediction-error term acts, else 0"),
+        Output("excitation", "1", "composite mode: the least-squares information in its weakest direction over "
+               "the prior's (>= 1: every parameter excited)"),
     )
 
     def _reset(self) -> None:
@@ -197,14 +205,24 @@ class BacksteppingController(Model):
         self.saturated = False
         self.dt = p.sample_time
         self._memo_key = self._memo = None
+        self._gamma = (p.gamma_0, p.gamma_3, p.gamma_4)
+        self.alpha_fit = self._alpha_0 if p.mode == COMPOSITE else (0.0, 0.0, 0.0)
+        self.friction_id = FrictionIdentifier(p.friction_id, p.nominal, p.J, p.sample_time) if p.mode == COMPOSITE else None
 
     def _get_state(self) -> dict:
-        return {**{k: getattr(self, k) for k in _ESTIMATES}, "saturated": self.saturated, "dt": self.dt}
+        state = {**{k: getattr(self, k) for k in _ESTIMATES}, "saturated": self.saturated, "dt": self.dt}
+        if self.friction_id is not None:
+            state["friction_id"] = self.friction_id.state()
+            state["alpha_fit"] = list(self.alpha_fit)
+        return state
 
     def _set_state(self, state: dict) -> None:
         for k in _ESTIMATES + ("dt",):
             setattr(self, k, float(state[k]))
         self.saturated = bool(state["saturated"])
+        if self.friction_id is not None:
+            self.friction_id.load_state(state["friction_id"])
+            self.alpha_fit = tuple(float(a) for a in state["alpha_fit"])
         self._memo_key = None
 
     def h(self, v: float) -> float:
@@ -229,7 +247,7 @@ class BacksteppingController(Model):
                 u_unsat = partial + x[7]
             else:
                 u_unsat = partial + x[7] + (x[5] + self.E_hat)  # + T_d_ff + T_d_hat + E_hat
-        elif p.mode == ABFORO:
+        elif p.mode in (ABFORO, COMPOSITE):
             u_unsat = partial + (x[5] + self.E_hat)  # + T_d_hat + E_hat
         else:
             u_unsat = partial + 0.0
@@ -281,10 +299,23 @@ class BacksteppingController(Model):
             "E_hat": -p.rho * y_2 / J,                                # eq. 39
         }
 
+    def composite_rates(self) -> dict[str, float]:
+        """The composite term of the adaptive laws (mode 4): the prediction-error part.
+        Keeps the fit it pulls toward (outputs alpha0_fit, alpha3_fit, alpha4_fit)."""
+        p = self.params
+        alpha = (self.alpha0_hat, self.alpha3_hat, self.alpha4_hat)
+        c, x = self.friction_id.composite_rates(alpha, self._gamma,
+                                                (p.alpha0_nominal, p.alpha3_nominal, p.alpha4_nominal))
+        self.alpha_fit = tuple(a + xi for a, xi in zip(alpha, x))
+        return dict(zip(("alpha0_hat", "alpha3_hat", "alpha4_hat"), c))
+
     def _output(self, t, x):
         law = self.law(x)
+        fid = self.friction_id
+        on, excitation = (float(fid.engaged), fid.excitation) if fid is not None else (0.0, 0.0)
         return self.Outputs(law.u, law.y_1, law.y_2, law.T_f_hat, self.z0_hat, self.z1_hat,
-                            self.alpha0_hat, self.alpha3_hat, self.alpha4_hat, self.E_hat, *law.T_f_terms)
+                            self.alpha0_hat, self.alpha3_hat, self.alpha4_hat, self.E_hat, *law.T_f_terms,
+                            *self.alpha_fit, on, excitation)
 
     def _update(self, t, x, dt) -> None:
         """Advance the estimators over dt with the inputs held (zero-order hold)."""
@@ -296,6 +327,10 @@ class BacksteppingController(Model):
         self._memo_key = None  # the state changes below
         r = self.rates(x, law)
         self.saturated = law.u != law.u_unsat
+        if mode == COMPOSITE:
+            for k, v in self.composite_rates().items():
+                r[k] += v
+            self.friction_id.update(t, law.u, x[3], dt)
         if mode != AB:
             if dt == self.dt:
                 z0n, z1n = law.z0_next, law.z1_next
@@ -312,7 +347,7 @@ class BacksteppingController(Model):
             self.alpha0_hat = _clip(self.alpha0_hat + dt * (r["alpha0_hat"] - lk * (self.alpha0_hat - a0)), b["alpha0_hat"])
             self.alpha3_hat = _clip(self.alpha3_hat + dt * (r["alpha3_hat"] - lk * (self.alpha3_hat - a3)), b["alpha3_hat"])
         self.alpha4_hat = _clip(self.alpha4_hat + dt * (r["alpha4_hat"] - lk * (self.alpha4_hat - a4)), b["alpha4_hat"])
-        if mode in (ABFORO, ORACLE):
+        if mode in (ABFORO, ORACLE, COMPOSITE):
             self.E_hat = _clip(self.E_hat + dt * r["E_hat"], b["E_hat"])
 
 

@@ -1,7 +1,7 @@
 """``cosim compare``: the paper's comparison on the FMUs through the master.
 
-Every requested scenario runs AB, ABFO, ABFORO and the oracle (DESIGN.md section 6)
-from the shipped system file, each run's start values from
+Every requested scenario runs the requested modes (default all: AB, ABFO, ABFORO, the
+oracle and the composite mode; DESIGN.md section 6) from the shipped system file, each run's start values from
 :func:`.experiment.run_values`; runs go to parallel processes when the machine has
 cores to spare. Writes DIR/results.json, DIR/report.md and the figures (PNG) in the
 spirit of the paper's Figs. 5-15.
@@ -19,7 +19,7 @@ from orchestrator.cosim import signals
 from orchestrator.cosim.errors import UsageError
 from orchestrator.cosim.outputs import OutputLock, check_writable, partial_path
 
-from .experiment import MODES, RECORD, REFERENCES, SCENARIOS, STEP, STOP_TIME, evaluate_claims, metrics, \
+from .experiment import MODES, PROBE, RECORD, REFERENCES, SCENARIOS, STEP, STOP_TIME, evaluate_claims, metrics, \
     run_values, window_for
 from .report import write_report, write_summary
 
@@ -61,7 +61,7 @@ def compare(scenarios: Sequence[str] = tuple(SCENARIOS), reference: str | Sequen
             overrides: dict | None = None, out: str | Path = "results/compare",
             system: str | Path = "systems/ballscrew.ssp", backend: str = "fmu",
             stop_time: float = STOP_TIME, jobs: int | None = None, show_progress: bool = True,
-            nominal: dict | None = None) -> dict:
+            nominal: dict | None = None, modes: str | Sequence[str] = "all") -> dict:
     """Run the comparison and write DIR/results.json and the report; returns the results.
 
     ``reference``: one of R1-R3 (DIR/results.json in DESIGN.md's shape), or ``"all"``, a
@@ -69,7 +69,10 @@ def compare(scenarios: Sequence[str] = tuple(SCENARIOS), reference: str | Sequen
     processes, each reference gets DIR/<reference>/ (results.json, report.md, figures) and
     DIR/results.json holds them all under ``"references"``, with DIR/report.md the tables.
     ``nominal``: "controller.var" -> value, the nominal model every row but the oracle is
-    told (``cosim compare --set-file DIR/controller.ssv`` from ``cosim identify``)."""
+    told (``cosim compare --set-file DIR/controller.ssv`` from ``cosim identify``).
+    ``modes``: ``"all"``, a comma-separated text or a sequence of names from MODES; the
+    claims are checked for the modes run (:func:`.experiment.evaluate_claims`)."""
+    modes = modes_from(modes)
     for s in scenarios:
         if s not in SCENARIOS:
             raise UsageError(f"unknown scenario {s!r}; use one of {', '.join(SCENARIOS)} or all")
@@ -82,8 +85,8 @@ def compare(scenarios: Sequence[str] = tuple(SCENARIOS), reference: str | Sequen
         raise UsageError(f"--out {out} is a file; give a folder for the results and the report")
     check_writable(out / "results.json", "--out")
     with OutputLock(out, "--out"):
-        return _compare(scenarios, references, overrides, out, system, backend, stop_time, jobs, show_progress,
-                        nominal, single=isinstance(reference, str) and reference in REFERENCES)
+        return _compare(scenarios, references, modes, overrides, out, system, backend, stop_time, jobs,
+                        show_progress, nominal, single=isinstance(reference, str) and reference in REFERENCES)
 
 
 def references_from(reference: str | Sequence[str]) -> list[str]:
@@ -96,29 +99,49 @@ def references_from(reference: str | Sequence[str]) -> list[str]:
     return list(dict.fromkeys(reference))
 
 
-def _compare(scenarios, references, overrides, out: Path, system: str, backend, stop_time, jobs, show_progress,
-             nominal, single: bool) -> dict:
+def modes_from(modes: str | Sequence[str]) -> list[str]:
+    """"all", "ABFORO,composite" or a sequence of names -> the modes, checked, in MODES order."""
+    if isinstance(modes, str):
+        modes = list(MODES) if modes == "all" else [m.strip() for m in modes.split(",")]
+    unknown = [m for m in modes if m not in MODES]
+    if unknown or not modes:
+        raise UsageError(f"unknown mode {(unknown or [''])[0]!r}; use some of {', '.join(MODES)} (comma-separated) or all")
+    return [m for m in MODES if m in modes]
+
+
+def _compare(scenarios, references, modes, overrides, out: Path, system: str, backend, stop_time, jobs,
+             show_progress, nominal, single: bool) -> dict:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"cannot make the folder --out {out}: {exc.strerror or exc}") from None
     runs = [((r, s, m), (system, s, r, m, overrides or {}, backend, stop_time, nominal or {}))
-            for r in references for s in scenarios for m in MODES]
+            for r in references for s in scenarios for m in modes]
+    probe = [m for m in ("ABFORO", "composite") if m in modes] if "composite" in modes and PROBE["scenario"] in scenarios \
+        else []
+    runs += [(("probe", PROBE["scenario"], m), (system, PROBE["scenario"], PROBE["reference"], m,
+                                                {**(overrides or {}), **PROBE["overrides"]}, backend, stop_time,
+                                                nominal or {})) for m in probe]
     t0 = time.time()
     outcomes = _run_all(runs, jobs, int(round(stop_time / STEP)), f"compare {','.join(references)}",
                         show_progress)
     common = {"window": list(window_for(stop_time)), "stop_time": stop_time, "step": STEP, "backend": backend,
               "system": system, "overrides": overrides or {}, "nominal": nominal or {},
               "wall_time_s": time.time() - t0, "fmu_sha256": next(iter(outcomes.values()))["fmu_sha256"]}
+    if probe:  # the composite mode's excitation probe (experiment.PROBE)
+        common["probe"] = {"text": PROBE["text"], "scenario": PROBE["scenario"],
+                           "modes": {m: outcomes["probe", PROBE["scenario"], m]["metrics"] for m in probe}}
+    probe_series = {m: outcomes["probe", PROBE["scenario"], m]["series"] for m in probe}
     per_reference = {}
     for r in references:
-        table = {s: {m: outcomes[r, s, m]["metrics"] for m in MODES} for s in scenarios}
+        table = {s: {m: outcomes[r, s, m]["metrics"] for m in modes} for s in scenarios}
         per_reference[r] = {"reference": r, "scenarios": table, "checks": evaluate_claims(table, r), **common}
     for r, results in per_reference.items():  # one reference: DIR itself; several: DIR/<reference>/
         folder = out if single else out / r
         folder.mkdir(exist_ok=True)
         _write_json(folder / "results.json", results)
-        write_report(folder, results, {(s, m): v["series"] for (rr, s, m), v in outcomes.items() if rr == r})
+        write_report(folder, results, {(s, m): v["series"] for (rr, s, m), v in outcomes.items() if rr == r},
+                     probe_series)
     if single:
         return per_reference[references[0]]
     results = {"references": per_reference, **common}
@@ -170,4 +193,4 @@ def _run_all(runs, jobs: int | None, steps_per_run: int, label: str, show_progre
     return outcomes
 
 
-__all__ = ["compare", "references_from", "run_one"]
+__all__ = ["compare", "modes_from", "references_from", "run_one"]

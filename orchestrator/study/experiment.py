@@ -15,7 +15,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from fmus.models.controller import AB, ABFO, ABFORO, ORACLE
+from fmus.models.controller import AB, ABFO, ABFORO, COMPOSITE, ORACLE, ControllerParams
 from fmus.models.plant import PlantParams
 from fmus.models.trajectory import SINE
 
@@ -52,7 +52,8 @@ RECORD = [
     "trajectory.q_d", "plant.q", "plant.q_dot", "plant.q_true", "plant.q_dot_true", "plant.z",
     "plant.T_f", "plant.T_d", "plant.u_applied", "controller.u", "controller.y_1", "controller.y_2",
     "controller.T_f_hat", "controller.z0_hat", "controller.z1_hat", "controller.alpha0_hat",
-    "controller.alpha3_hat", "controller.alpha4_hat", "controller.E_hat",
+    "controller.alpha3_hat", "controller.alpha4_hat", "controller.E_hat", "controller.alpha0_fit",
+    "controller.alpha3_fit", "controller.alpha4_fit", "controller.composite_on", "controller.excitation",
     "estimator.T_d_hat", "estimator.T_d_dob", "estimator.innovation", "estimator.T_d_target",
 ]
 
@@ -82,22 +83,54 @@ SCENARIO_TEXT = {
     "S4": "S1 plus ripple 0.02 sin(4 q) N m and a 0.05 N m load step at t = 25 s",
 }
 
+#: the composite mode's excitation probe (a reference that barely moves), run by compare
+#: beside the table when the composite mode and its scenario are among the runs
+PROBE = {"reference": "R1", "scenario": "S2", "overrides": {"trajectory.amplitude": 0.002},
+         "text": "R1 at 0.002 rad amplitude (+-13 encoder counts, peak speed 2.5 mrad/s)"}
+
 #: controller mode of each row of the comparison
-MODES: dict[str, int] = {"AB": AB, "ABFO": ABFO, "ABFORO": ABFORO, "oracle": ORACLE}
+MODES: dict[str, int] = {"AB": AB, "ABFO": ABFO, "ABFORO": ABFORO, "oracle": ORACLE, "composite": COMPOSITE}
 DEFAULT_MODE = "ABFORO"  # the system file's default parameter set
 
-#: the claims of DESIGN.md section 6 (the raised goal of 2026-12):
-#: (scenario, mode, versus, factor, references it is claimed on; None = every reference)
-CLAIMS = [(s, "ABFO", "AB", 0.5, None) for s in ("S1", "S2", "S3")] + [
-    (s, "ABFORO", "ABFO", 1.01, None) for s in SCENARIOS] + [
-    ("S4", "ABFORO", "ABFO", 0.7, None), ("S3", "ABFORO", "ABFO", 0.9, ("R1",))]
-ORACLE_MARGIN = 1.02  # the oracle at or below every mode within 2 % (see the README)
+
+
+@dataclass(frozen=True)
+class Claim:
+    """The RMS error of ``mode`` is at most ``factor`` times the lowest of ``versus``, on
+    each of the ``scenarios`` of each of the ``references`` named (no other: a scenario
+    or reference added to the tables gets no claim until one names it)."""
+
+    mode: str
+    versus: tuple[str, ...]
+    factor: float
+    scenarios: tuple[str, ...]
+    references: tuple[str, ...]
+
+    @property
+    def text(self) -> str:
+        versus = self.versus[0] if len(self.versus) == 1 else f"min({', '.join(self.versus)})"
+        return f"{self.mode} <= {self.factor:g} x {versus}"
+
+
+_R, _S = ("R1", "R2", "R3"), ("S1", "S2", "S3", "S4")
+#: what the comparison claims (docs/benchmark.md gives the measured ratios). Withdrawn,
+#: shown out of reach for any estimate of T_d: ABFORO <= 0.7 x ABFO in S4 on R2 and R3
+#: (the oracle itself reaches 0.87 and 0.93 there) and ABFORO <= 0.9 x ABFO in S3 on R1
+#: (the gap lies in the friction model's parameters; the composite mode closes it)
+CLAIMS = (
+    Claim("ABFO", ("AB",), 0.5, ("S1", "S2", "S3"), _R),      # the friction observer halves the error
+    Claim("ABFORO", ("ABFO",), 1.01, _S, _R),                 # the network does not hurt
+    Claim("ABFORO", ("ABFO",), 0.7, ("S4",), ("R1",)),        # ripple and load rejected
+    Claim("oracle", ("AB", "ABFO", "ABFORO"), 1.02, _S, _R),  # the floor of the paper's modes
+    Claim("composite", ("oracle",), 1.05, _S, _R),            # the composite mode within 5 % of it
+    Claim("composite", ("ABFORO",), 1.01, _S, _R),            # and never worse than ABFORO
+)
 
 _NOMINAL = ("T_c", "T_s", "q_dot_s", "sigma_0", "sigma_1", "sigma_2")
 #: only ABFORO and the oracle (the ABFORO law told the truth) use the network's T_d_hat:
 #: the other rows switch the estimator off (their results do not change; they do not pay
 #: for the network)
-_ESTIMATOR_ON = {mode: int(number in (ABFORO, ORACLE)) for mode, number in MODES.items()}
+_ESTIMATOR_ON = {mode: int(number in (ABFORO, ORACLE, COMPOSITE)) for mode, number in MODES.items()}
 
 
 def oracle_nominal(plant: Mapping[str, float]) -> dict[str, float]:
@@ -130,6 +163,18 @@ def run_values(scenario: str, reference: str, mode: str,
         plant = {k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("plant.")}
         values = {**_prefixed("controller", oracle_nominal(plant)), **values}
     return values
+
+
+def plant_alphas(scenario: str, reference: str, overrides: Mapping[str, float] | None = None,
+                 nominal: Mapping[str, float] | None = None) -> tuple[float, float, float]:
+    """The plant's friction at t = 0 in the adaptive laws' coordinates (the nominal h):
+    alpha_0 = sigma_0, alpha_3 = sigma_0 sigma_1 g_nominal / g, alpha_4 = sigma_1 + sigma_2,
+    with g_nominal / g taken at rest (T_s ratio; exact when the plant's g is the nominal
+    one scaled, as in S2 and S3)."""
+    values = by_component(run_values(scenario, reference, "composite", overrides, nominal))
+    f = PlantParams.from_flat(values.get("plant", {})).true_friction(0.0)
+    told = ControllerParams.from_flat(values.get("controller", {})).nominal
+    return f.sigma_0, f.sigma_0 * f.sigma_1 * told.T_s / f.T_s, f.sigma_1 + f.sigma_2
 
 
 def by_component(values: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
@@ -193,17 +238,15 @@ def metrics(result: np.ndarray, window: tuple[float, float] | None = None) -> Me
 
 
 def evaluate_claims(table: Mapping[str, Mapping[str, Mapping[str, float]]], reference: str = "R1") -> list[dict]:
-    """The claims made for ``reference``, checked on its table {scenario: {mode: metrics}}."""
+    """The claims made for ``reference``, checked on its table {scenario: {mode: metrics}}:
+    per scenario, every claim that names it and the reference and whose modes the table
+    holds (of ``versus``, those present)."""
     out = []
-    for s, mode, versus, factor, references in CLAIMS:
-        if s in table and (references is None or reference in references):
-            a, b = table[s][mode]["rms_error"], table[s][versus]["rms_error"]
-            out.append({"scenario": s, "claim": f"{mode} <= {factor:g} x {versus}", "ratio": a / b,
-                        "passed": bool(a <= factor * b)})
     for s, rows in table.items():
-        best = min(v["rms_error"] for m, v in rows.items() if m != "oracle")
-        ratio = rows["oracle"]["rms_error"] / best
-        out.append({"scenario": s, "claim": f"oracle lowest (within {round(100 * (ORACLE_MARGIN - 1))} %)",
-                    "ratio": ratio,
-                    "passed": bool(ratio <= ORACLE_MARGIN)})
+        for c in CLAIMS:
+            versus = [rows[m]["rms_error"] for m in c.versus if m in rows]
+            if reference not in c.references or s not in c.scenarios or c.mode not in rows or not versus:
+                continue
+            a, b = rows[c.mode]["rms_error"], min(versus)
+            out.append({"scenario": s, "claim": c.text, "ratio": a / b, "passed": bool(a <= c.factor * b)})
     return out
