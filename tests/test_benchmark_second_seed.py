@@ -4,6 +4,10 @@ import pytest
 
 from benchmark_runs import rms
 
+# make test-fast leaves these out; a table's runs are computed in its first test's set-up: at
+# load average 15 on 2 cores R2/R3's 24 runs took more than the suite's 600 s per test
+pytestmark = [pytest.mark.benchmark, pytest.mark.timeout(1800)]
+
 
 @pytest.mark.parametrize("reference, scenario", [("R1", "S1"), ("R1", "S4"), ("R3", "S1"), ("R2", "S2")])
 def test_a_second_seed_of_the_network_keeps_the_claims(reference, scenario):

@@ -10,7 +10,7 @@ import uuid
 import pytest
 
 from hardware.dcp.constants import ErrorCode, State
-from hardware.dcp.description import RigStatus, rig_description
+from hardware.rig import RigStatus, rig_description
 from hardware.dcp.errors import DcpError, DcpSlaveFault, DcpTimeout
 from hardware.dcp.master import DcpMaster
 from hardware.dcp.pdu import CfgTimeRes, StcRegister
@@ -90,8 +90,12 @@ def exchange(master: DcpMaster, n: int, start: int = 0) -> list[tuple[int, dict]
 
 
 def drain(master: DcpMaster) -> None:
+    """Forget the samples received so far, those still in the socket included (on a busy
+    machine a slave's last samples before it closed may wait there)."""
+    master.poll()
     while master.pending_outputs:
         master.receive_outputs()
+        master.poll()
 
 
 def test_full_sequence_and_1000_exchanges_at_1khz(make_pair):
@@ -163,6 +167,7 @@ def test_a_dead_slave_process_gives_dcp_timeout(make_pair):
     slave, master = make_pair(timeout=0.25)
     master.start_up()
     slave.close()
+    time.sleep(0.05)  # its last datagrams reach the socket (the machine may be loaded)
     drain(master)
     t0 = time.monotonic()
     with pytest.raises(DcpTimeout):
@@ -240,7 +245,9 @@ def test_serial_link_over_a_pty_with_corruption():
     os.close(slave_fd)
     master_link = SerialTransport(master_fd)
     rig = rig_description("127.0.0.1", 9)    # the address is unused on a serial link
-    slave = EchoRig(rig, slave_link, watchdog_steps=50).start()
+    # the watchdog at 1 s: what it checks below is that the corruption did not cut the commands
+    # off, not this process's scheduling (at 50 ms it tripped once on a loaded machine)
+    slave = EchoRig(rig, slave_link, watchdog_steps=1000).start()
     master = DcpMaster(None, None, rig, transport=master_link)
     try:
         master.start_up()

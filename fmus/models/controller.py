@@ -1,8 +1,9 @@
 """Adaptive back-stepping controller with dual friction observer (paper eqs. 7-40).
 
 With h(v) = |v| / g(v) (nominal g), alpha_3 = sigma_0 alpha_1, alpha_4 = alpha_1 + alpha_2
-(DESIGN.md section 2; the OCR's garbled hats and dots read consistently with the
-Lyapunov derivation, which tests/test_controller.py checks numerically):
+(docs/models.md, "How the paper's equations are read": the OCR's garbled hats and dots
+read consistently with the Lyapunov derivation, which tests/test_controller.py checks
+numerically):
 
     y_1 = q - q_d              a_1 = q_d' - k_1 y_1          y_2 = q' - a_1
     a_1' = q_d'' - k_1 (q' - q_d')
@@ -26,8 +27,7 @@ of friction and disturbance still leaves. ``oracle_form = 1`` is the former orac
 kept for comparison: the plant's bristle state (input z_ff) in place of both z_hat,
 no injection, no adaptation, T_d_ff in place of T_d_hat + E_hat; it is no floor (it
 lacks the injection's feedback, and its true z does not share the encoder's error as
-the observers' z_hat does: 4-9 % above ABFO in S1 on R1 and on R3, up to 17 % above
-ABFORO; see the README).
+the observers' z_hat does: docs/benchmark.md, "The oracle", gives the numbers).
 
 The three terms of T_f_hat, alpha0_hat z0_hat, -alpha3_hat h z1_hat and alpha4_hat q'
 (outputs T_f_z0_hat, T_f_z1_hat, T_f_v_hat), are the regressors of the adaptive laws
@@ -53,10 +53,11 @@ from __future__ import annotations
 import dataclasses
 from typing import NamedTuple
 
-from .paper import K_AMP, K_T, V_MAX, inertia
+from .paper import K_AMP, K_T, STEP, V_MAX
 from .contract import Input, Model, Output
-from .friction import LuGre, LuGreParams, phi1
+from .friction import LuGre, phi1
 from .identifier import FrictionIdentifier, IdentifierParams
+from .nominal import NominalParams
 from .params import Params, group, param
 
 __all__ = ["ControllerParams", "BacksteppingController", "LawTerms", "AB", "ABFO", "ABFORO", "ORACLE", "COMPOSITE"]
@@ -72,9 +73,8 @@ class ControllerParams(Params):
     oracle_form: int = param(COMBINED, "1", "oracle: 0 = the ABFORO law with the true model and T_d_ff; "
                              "1 = z_ff in place of the observers, no injection, no adaptation (former oracle)",
                              ge=0, le=1, integer=True)
-    # nominal model (what the controller is told; defaults: paper Table 1, sigma_2 ours)
-    J: float = inertia("nominal inertia")
-    nominal: LuGreParams = group(LuGreParams, describe="nominal {} (in h and the initial estimates)")
+    # the nominal model: what the controller is told (flat names J, T_c, ..., sigma_2)
+    nominal: NominalParams = group(NominalParams)
     # gains
     k_1: float = param(20.0, "1/s", "back-stepping gain of step 1", gt=0.0, tunable=True)
     k_2: float = param(40.0, "1/s", "back-stepping gain of step 2", gt=0.0, tunable=True)
@@ -98,21 +98,21 @@ class ControllerParams(Params):
     # actuator
     u_max: float = param(V_MAX * K_AMP * K_T, "N.m", "torque command saturation (actuator full scale)",
                          gt=0.0)
-    sample_time: float = param(1e-3, "s", "control step assumed for the first sample (then: the last step size)", gt=0.0)
+    sample_time: float = param(STEP, "s", "control step assumed for the first sample (then: the last step size)", gt=0.0)
     friction_id: IdentifierParams = group(IdentifierParams, prefix="id_", describe="composite mode: {}")
 
     # derived nominal values -------------------------------------------------
     @property
     def alpha0_nominal(self) -> float:
-        return self.nominal.sigma_0
+        return self.nominal.friction.sigma_0
 
     @property
     def alpha3_nominal(self) -> float:
-        return self.nominal.sigma_0 * self.nominal.sigma_1
+        return self.nominal.friction.sigma_0 * self.nominal.friction.sigma_1
 
     @property
     def alpha4_nominal(self) -> float:
-        return self.nominal.sigma_1 + self.nominal.sigma_2
+        return self.nominal.friction.sigma_1 + self.nominal.friction.sigma_2
 
     def initial_estimates(self) -> tuple[float, float, float]:
         a0 = self.alpha0_hat_0 if self.alpha0_hat_0 >= 0 else self.alpha0_nominal
@@ -120,7 +120,7 @@ class ControllerParams(Params):
         if self.alpha4_hat_0 >= 0:
             a4 = self.alpha4_hat_0
         else:
-            a4 = self.nominal.sigma_2 if self.mode == AB else self.alpha4_nominal
+            a4 = self.nominal.friction.sigma_2 if self.mode == AB else self.alpha4_nominal
         return a0, a3, a4
 
     def bounds(self) -> dict[str, tuple[float, float]]:
@@ -196,7 +196,7 @@ class BacksteppingController(Model):
 
     def _reset(self) -> None:
         p = self.params
-        self._nominal = LuGre(p.nominal)
+        self._nominal = LuGre(p.nominal.friction)
         self._bounds = p.bounds()
         self._alpha_0 = p.initial_estimates()
         self.z0_hat, self.z1_hat = p.z0_hat_0, p.z1_hat_0
@@ -207,7 +207,7 @@ class BacksteppingController(Model):
         self._memo_key = self._memo = None
         self._gamma = (p.gamma_0, p.gamma_3, p.gamma_4)
         self.alpha_fit = self._alpha_0 if p.mode == COMPOSITE else (0.0, 0.0, 0.0)
-        self.friction_id = FrictionIdentifier(p.friction_id, p.nominal, p.J, p.sample_time) if p.mode == COMPOSITE else None
+        self.friction_id = FrictionIdentifier(p.friction_id, p.nominal.friction, p.nominal.J, p.sample_time) if p.mode == COMPOSITE else None
 
     def _get_state(self) -> dict:
         state = {**{k: getattr(self, k) for k in _ESTIMATES}, "saturated": self.saturated, "dt": self.dt}
@@ -261,7 +261,7 @@ class BacksteppingController(Model):
         y_2 = q_dot - a_1
         a_1_dot = q_d_ddot - p.k_1 * (q_dot - q_d_dot)
         h = self.h(q_dot)
-        u_bs = p.J * (-y_1 - p.k_2 * y_2 + a_1_dot)
+        u_bs = p.nominal.J * (-y_1 - p.k_2 * y_2 + a_1_dot)
         z0n, z1n = self.z0_hat, self.z1_hat
         if p.mode == ORACLE and p.oracle_form == STATE_FEED_FORWARD:
             terms = (p.alpha0_nominal * z_ff, -p.alpha3_nominal * h * z_ff, p.alpha4_nominal * q_dot)
@@ -276,7 +276,7 @@ class BacksteppingController(Model):
     def _observers(self, q_dot: float, y_2: float, h: float, dt: float) -> tuple[float, float]:
         """Both observers advanced exactly over dt with q', y_2 and h held (eqs. 13, 14, 37, 38)."""
         p = self.params
-        r = p.nominal.sigma_0 * h           # decay rate sigma_0 h, 1/s
+        r = p.nominal.friction.sigma_0 * h  # decay rate sigma_0 h, 1/s
         f = dt * phi1(r * dt)               # integral of exp(-r s) over the step
         eta_0, eta_1 = self.eta(y_2, h)
         z0 = self.z0_hat + (q_dot + eta_0 - r * self.z0_hat) * f
@@ -285,13 +285,13 @@ class BacksteppingController(Model):
 
     def eta(self, y_2: float, h: float) -> tuple[float, float]:
         """The observers' injection terms (eta_0, eta_1), eqs. 37-38."""
-        J = self.params.J
+        J = self.params.nominal.J
         return -y_2 / J, y_2 * h / J        # eta_0 = -y_2 / J, eta_1 = y_2 h / J
 
     def rates(self, x, law: LawTerms) -> dict[str, float]:
         """Right-hand sides of the adaptive laws at the current sample (eqs. 34-36, 39)."""
         p = self.params
-        J, y_2, h = p.J, law.y_2, law.h
+        J, y_2, h = p.nominal.J, law.y_2, law.h
         return {
             "alpha0_hat": -(p.gamma_0 / J) * y_2 * self.z0_hat,       # eq. 34
             "alpha3_hat": (p.gamma_3 / J) * y_2 * h * self.z1_hat,    # eq. 35

@@ -30,13 +30,25 @@ class VariableInfo:
     start: Any = None
     depends_on: tuple[str, ...] | None = None  # outputs; None when not declared (assume all inputs)
     description: str = ""
+    min: float | None = None  # the declared range (FMI min/max), if any
+    max: float | None = None
 
 
 class Component(ABC):
-    """A co-simulation unit with named variables and a fixed-step do_step."""
+    """A co-simulation unit with named variables and a fixed-step do_step.
+
+    A component whose device samples on its own clock (the hardware adapter) sets
+    ``owns_clock`` and gives the master the cycle's I/O as explicit steps (ros2_control's
+    read and write), never inside a get or a do_step: ``start_clock(t0) -> t0`` starts
+    the device and takes its first sample; ``write()`` sends the command computed from
+    the inputs just set; ``read() -> t`` waits for the next sample and returns its time
+    (t0 + its sample number since the first times the step: later than one step on when
+    samples were lost). The master then follows that clock (:mod:`.master`).
+    """
 
     name: str
     variables: dict[str, VariableInfo]
+    owns_clock: bool = False
 
     def inputs(self) -> list[str]:
         return [n for n, v in self.variables.items() if v.causality == "input"]
@@ -70,6 +82,11 @@ class Component(ABC):
                 finite = False
             if not finite:
                 raise UsageError(f"{self.name}.{name} = {value!r} must be a finite number")
+        low, high = var.min, var.max
+        if (low is not None and float(value) < low) or (high is not None and float(value) > high):
+            unit = f" {var.unit}" if var.unit and var.unit != "1" else ""
+            raise UsageError(f"{self.name}.{name} = {float(value):g}{unit} is out of its declared range "
+                             f"[{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}]")
 
     def check_names(self, names: Sequence[str], causalities: Sequence[str] | None = None) -> None:
         for n in names:
