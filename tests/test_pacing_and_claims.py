@@ -61,11 +61,11 @@ def row(ab, abfo, abforo, oracle, composite=None):
 
 def test_claims_pass_and_fail_where_they_should():
     table = {
-        "S1": row(1.0, 0.4, 0.404, 0.407, 0.408),  # ABFO 0.4x AB: pass; ABFORO exactly 1.01x ABFO: pass;
-                                                   # oracle 1.0175x: pass; composite 1.0025x oracle, 1.0099x ABFORO: pass
+        "S1": row(1.0, 0.4, 0.404, 0.407, 0.404),  # ABFO 0.4x AB: pass; ABFORO exactly 1.01x ABFO: pass;
+                                                   # oracle 1.0175x: pass; composite 0.993x oracle, equal to ABFORO: pass
         "S2": row(1.0, 0.6, 0.61, 0.5, 0.53),      # ABFO 0.6x AB: FAIL; ABFORO 1.017x ABFO: FAIL; composite 1.06x: FAIL
-        "S3": row(1.0, 0.5, 0.44, 0.45, 0.4455),   # exactly 0.5x: pass; oracle 1.023x the best: FAIL;
-                                                   # composite 0.99x oracle but 1.0125x ABFORO: FAIL
+        "S3": row(1.0, 0.5, 0.44, 0.45, 0.4405),   # exactly 0.5x: pass; oracle 1.023x the best: FAIL;
+                                                   # composite 0.979x oracle but 1.001x ABFORO: FAIL
         "S4": row(1.0, 0.3, 0.22, 0.2, 0.21),      # ABFORO 0.73x ABFO: FAIL against 0.7, pass against 1.01
     }
     got = {(c["scenario"], c["claim"]): c["passed"] for c in evaluate_claims(table, "R1")}
@@ -77,7 +77,7 @@ def test_claims_pass_and_fail_where_they_should():
     assert oracle == {"S1": True, "S2": True, "S3": False, "S4": True}
     assert {s: p for (s, claim), p in got.items() if claim == "composite <= 1.05 x oracle"} == \
         {"S1": True, "S2": False, "S3": True, "S4": True}
-    assert {s: p for (s, claim), p in got.items() if claim == "composite <= 1.01 x ABFORO"} == \
+    assert {s: p for (s, claim), p in got.items() if claim == "composite <= 1 x ABFORO"} == \
         {"S1": True, "S2": True, "S3": False, "S4": True}
     ratios = {(c["scenario"], c["claim"]): c["ratio"] for c in evaluate_claims(table)}
     assert ratios[("S4", "ABFORO <= 0.7 x ABFO")] == pytest.approx(0.22 / 0.3, rel=1e-12)
@@ -115,3 +115,19 @@ def test_claims_only_for_the_scenarios_and_modes_in_the_table():
     # a selection of modes (cosim compare --mode): a claim against several modes uses those present
     got = evaluate_claims({"S1": {m: v for m, v in row(1.0, 0.3, 0.2, 0.21, 0.2).items() if m in ("ABFORO", "oracle")}})
     assert [(c["claim"], round(c["ratio"], 12)) for c in got] == [("oracle <= 1.02 x min(AB, ABFO, ABFORO)", 1.05)]
+
+
+def test_the_claims_are_the_ones_stated():
+    # the factors as docs/benchmark.md states them (issue 24): written out here, not
+    # derived from CLAIMS, so that a loosened factor or a dropped case fails
+    every_r, every_s = ("R1", "R2", "R3"), ("S1", "S2", "S3", "S4")
+    stated = {
+        ("ABFO", ("AB",), 0.5, ("S1", "S2", "S3"), every_r),
+        ("ABFORO", ("ABFO",), 1.01, every_s, every_r),
+        ("ABFORO", ("ABFO",), 0.7, ("S4",), ("R1",)),
+        ("oracle", ("AB", "ABFO", "ABFORO"), 1.02, every_s, every_r),
+        ("composite", ("oracle",), 1.05, every_s, every_r),
+        ("composite", ("ABFORO",), 1.0, every_s, every_r),
+    }
+    assert {(c.mode, c.versus, c.factor, c.scenarios, c.references) for c in CLAIMS} == stated
+    assert len(CLAIMS) == len(stated)

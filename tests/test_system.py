@@ -358,20 +358,17 @@ def test_compare_writes_results_and_report(system, tmp_path):
     assert r.returncode == 0, r.stderr
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["reference"] == "R1" and results["window"] == [2.0, 4.0]
-    assert set(results["scenarios"]["S4"]) == {"AB", "ABFO", "ABFORO", "oracle"}
+    assert set(results["scenarios"]["S4"]) == {"AB", "ABFO", "ABFORO", "oracle", "composite"}
     for row in results["scenarios"]["S4"].values():
         assert set(row) >= {"rms_error", "max_error", "rms_u"} and all(np.isfinite(list(row.values())))
     # every claim check agrees with the table, recomputed here from the claim's own words
     rms = {m: row["rms_error"] for m, row in results["scenarios"]["S4"].items()}
     checks = results["checks"]
     assert {c["scenario"] for c in checks} == {"S4"} and len(checks) >= 2
-    for c in checks:
-        words = c["claim"].split()
-        if words[0] == "oracle":  # "oracle lowest (within N %)"
-            ratio = rms["oracle"] / min(v for m, v in rms.items() if m != "oracle")
-            limit = 1 + float(words[3]) / 100
-        else:  # "MODE <= F x VERSUS"
-            ratio, limit = rms[words[0]] / rms[words[4]], float(words[2])
+    for c in checks:  # "MODE <= F x VERSUS" or "MODE <= F x min(A, B, C)"
+        mode, _, limit, _, versus = c["claim"].split(" ", 4)
+        versus = versus.removeprefix("min(").removesuffix(")").split(", ")
+        ratio, limit = rms[mode] / min(rms[m] for m in versus), float(limit)
         assert c["ratio"] == pytest.approx(ratio, rel=1e-12) and c["passed"] == (ratio <= limit), c
     report = (tmp_path / "report.md").read_text()
     pngs = sorted(p.name for p in tmp_path.glob("*.png"))
@@ -381,9 +378,9 @@ def test_compare_writes_results_and_report(system, tmp_path):
 
 def test_compare_on_every_reference_writes_one_report(system, tmp_path):
     # --reference all: the 12 runs in one pool; DIR/<ref>/ in the one-reference shape, the
-    # claims each reference makes (S3 <= 0.9 only on R1), one report with every table
-    r = cosim("compare", "--scenario", "S3", "--reference", "all", "--system", system, "--out", tmp_path,
-              "--stop-time", "2")
+    # claims each reference makes (S4 <= 0.7 only on R1), one report with every table
+    r = cosim("compare", "--scenario", "S4", "--reference", "all", "--system", system, "--out", tmp_path,
+              "--stop-time", "2", "--mode", "ABFO,ABFORO,oracle,composite")
     assert r.returncode == 0, r.stderr
     results = json.loads((tmp_path / "results.json").read_text())
     assert list(results["references"]) == ["R1", "R2", "R3"] and results["window"] == [1.0, 2.0]
@@ -391,17 +388,20 @@ def test_compare_on_every_reference_writes_one_report(system, tmp_path):
     for ref, res in results["references"].items():
         alone = json.loads((tmp_path / ref / "results.json").read_text())
         assert alone["reference"] == ref and alone["scenarios"] == res["scenarios"]
-        assert set(res["scenarios"]["S3"]) == {"AB", "ABFO", "ABFORO", "oracle"}
+        assert list(res["scenarios"]["S4"]) == ["ABFO", "ABFORO", "oracle", "composite"]  # --mode: no AB
         claims = {c["claim"] for c in res["checks"]}
-        assert ("ABFORO <= 0.9 x ABFO" in claims) == (ref == "R1") and "ABFORO <= 1.01 x ABFO" in claims
+        assert ("ABFORO <= 0.7 x ABFO" in claims) == (ref == "R1") and "ABFORO <= 1.01 x ABFO" in claims
+        assert {"composite <= 1.05 x oracle", "composite <= 1 x ABFORO"} <= claims
         assert f"]({ref}/report.md)" in summary and f"reference {ref}," in summary and f"reference {ref}," in r.stdout
-        assert len(list((tmp_path / ref).glob("S3_*.png"))) == 6
+        assert len(list((tmp_path / ref).glob("S4_*.png"))) == 6
     # the three references ran different trajectories
-    assert len({res["scenarios"]["S3"]["AB"]["rms_error"] for res in results["references"].values()}) == 3
+    assert len({res["scenarios"]["S4"]["ABFO"]["rms_error"] for res in results["references"].values()}) == 3
     failed = [c for res in results["references"].values() for c in res["checks"] if not c["passed"]]
     assert ("Every claim holds." in summary) == (not failed)
     bad = cosim("compare", "--reference", "R4", "--system", system, "--out", tmp_path / "x")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "R4" in bad.stderr
+    bad = cosim("compare", "--mode", "ABFO,PID", "--system", system, "--out", tmp_path / "x")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "'PID'" in bad.stderr
 
 
 def test_the_python_api_names_every_command(system, tmp_path):

@@ -120,7 +120,7 @@ CLAIMS = (
     Claim("ABFORO", ("ABFO",), 0.7, ("S4",), ("R1",)),        # ripple and load rejected
     Claim("oracle", ("AB", "ABFO", "ABFORO"), 1.02, _S, _R),  # the floor of the paper's modes
     Claim("composite", ("oracle",), 1.05, _S, _R),            # the composite mode within 5 % of it
-    Claim("composite", ("ABFORO",), 1.01, _S, _R),            # and never worse than ABFORO
+    Claim("composite", ("ABFORO",), 1.0, _S, _R),             # and never worse than ABFORO
 )
 
 _NOMINAL = ("T_c", "T_s", "q_dot_s", "sigma_0", "sigma_1", "sigma_2")

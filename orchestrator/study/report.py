@@ -11,12 +11,12 @@ from .experiment import SCENARIO_TEXT
 __all__ = ["format_table", "write_report", "write_summary"]
 
 
-_RATIOS = ("AB", "ABFO", "oracle")  # the ratio columns, where the mode ran
+_RATIOS = ("AB", "ABFO", "ABFORO", "oracle")  # the ratio columns, where the mode ran
 
 
 def format_table(results: dict) -> str:
-    """The metrics per scenario and mode, the ratios to AB, ABFO and the oracle (of those
-    that ran), and the claims (for every reference when ``results`` holds several)."""
+    """The metrics per scenario and mode, the ratios to AB, ABFO, ABFORO and the oracle (of
+    those that ran), and the claims (for every reference when ``results`` holds several)."""
     if "references" in results:
         return "\n\n".join(format_table(r) for r in results["references"].values())
     lines = [f"reference {results['reference']}, metrics over t in "
