@@ -51,6 +51,13 @@ def table(references, with_ab: bool) -> dict:
     return {(r, s, m): rms(r, s, m) for r in references for s in SCENARIOS for m in modes}
 
 
+def check_the_composite_mode(table, reference, scenario):
+    # the composite mode (controller mode 4) within 5 % of the oracle and never above ABFORO
+    composite = rms(reference, scenario, "composite")
+    assert composite <= 1.05 * table[reference, scenario, "oracle"]
+    assert composite <= table[reference, scenario, "ABFORO"]
+
+
 def check_oracle_is_the_floor(table, reference, scenario):
     # at or below every mode within 2 % (measured: lowest everywhere; equal to ABFORO in
     # S1, where the nominal model is already the truth and T_d = 0)

@@ -10,6 +10,7 @@ floor). The measured values in the comments are for estimator seed 0.
 import pytest
 
 from benchmark_runs import SCENARIOS, check_estimates_stay_inside_their_ranges, check_oracle_is_the_floor, run
+from benchmark_runs import check_the_composite_mode
 from benchmark_runs import table as runs_table
 
 # make test-fast leaves these out; a table's runs are computed in its first test's set-up: at
@@ -57,9 +58,18 @@ def test_the_network_recovers_part_of_what_the_lubrication_change_costs(table):
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
+def test_the_composite_mode_is_within_5_percent_of_the_oracle(table, scenario):
+    # measured composite / oracle on R1: 1.000 0.996 1.001 1.017, composite / ABFORO:
+    # 1.000 0.795 0.911 1.000 (S1..S4; in S1 and S4 the composite term never engages, so
+    # the run is ABFORO's to the last digit)
+    check_the_composite_mode(table, "R1", scenario)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
 def test_oracle_is_the_floor(table, scenario):
     check_oracle_is_the_floor(table, "R1", scenario)
 
 
 def test_estimates_stay_inside_their_ranges(table):
-    check_estimates_stay_inside_their_ranges(table)
+    # the composite mode's runs too (its fit and its term move the same estimates)
+    check_estimates_stay_inside_their_ranges([*table, *[("R1", s, "composite") for s in SCENARIOS]])

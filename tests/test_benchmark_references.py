@@ -4,6 +4,7 @@
 import pytest
 
 from benchmark_runs import SCENARIOS, check_estimates_stay_inside_their_ranges, check_oracle_is_the_floor
+from benchmark_runs import check_the_composite_mode
 from benchmark_runs import table as runs_table
 
 # make test-fast leaves these out; a table's runs are computed in its first test's set-up: at
@@ -38,10 +39,21 @@ def test_on_faster_references_S4_is_at_the_floor_above_the_claimed_0_7(table, re
 
 
 @pytest.mark.parametrize("reference", REFERENCES)
+@pytest.mark.parametrize("scenario", ["S2", "S3"])
+def test_the_composite_mode_is_within_5_percent_of_the_oracle(table, reference, scenario):
+    # where the friction changes (S2, S3), the cases the composite mode is for; measured
+    # composite / oracle: R2 0.984 1.026, R3 1.020 1.026; composite / ABFORO: R2 0.823
+    # 0.891, R3 0.950 0.987. In S1 and S4 it is ABFORO to the last digit (its term does
+    # not engage: measured in cosim compare, docs/benchmark.md), so those runs are left out
+    check_the_composite_mode(table, reference, scenario)
+
+
+@pytest.mark.parametrize("reference", REFERENCES)
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_oracle_is_the_floor(table, reference, scenario):
     check_oracle_is_the_floor(table, reference, scenario)
 
 
 def test_estimates_stay_inside_their_ranges(table):
-    check_estimates_stay_inside_their_ranges(table)
+    # the composite mode's runs too (its fit and its term move the same estimates)
+    check_estimates_stay_inside_their_ranges([*table, *[(r, s, "composite") for r in REFERENCES for s in ("S2", "S3")]])

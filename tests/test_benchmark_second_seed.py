@@ -20,3 +20,13 @@ def test_a_second_seed_of_the_network_keeps_the_claims(reference, scenario):
     if scenario == "S4":
         assert abforo <= 0.7 * abfo
     assert oracle <= 1.02 * min(abfo, abforo)
+
+
+@pytest.mark.parametrize("reference, scenario", [("R1", "S4"), ("R2", "S2")])
+def test_a_second_seed_keeps_the_composite_mode_s_claims(reference, scenario):
+    # the composite mode uses the network too (as ABFORO); with seed 1 it stays within
+    # 5 % of the oracle and at or below ABFORO (the ABFORO and oracle runs are the test
+    # above's). In S4 its term does not engage: it is ABFORO's run; in S2 on R2 it does
+    abforo, oracle, composite = (rms(reference, scenario, m, seed=1) for m in ("ABFORO", "oracle", "composite"))
+    assert composite <= 1.05 * oracle
+    assert composite <= abforo
