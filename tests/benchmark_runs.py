@@ -15,17 +15,18 @@ SCENARIOS = ("S1", "S2", "S3", "S4")
 LEARNED = ("ABFO", "ABFORO", "oracle")  # on every reference; AB on R1 (it is 2-6x above the rest)
 
 
-def run(reference: str, scenario: str, mode: str, seed: int = 0) -> dict:
-    """One 40 s run, reduced to what the tests read (the recorded rows are not kept)."""
-    return _run(reference, scenario, mode, seed)
+def run(reference: str, scenario: str, mode: str, seed: int = 0, **plant) -> dict:
+    """One 40 s run, reduced to what the tests read (the recorded rows are not kept);
+    ``plant``: plant parameters the controller is not told (a hidden variant)."""
+    return _run(reference, scenario, mode, seed, tuple(sorted(plant.items())))
 
 
 @functools.lru_cache(maxsize=None)
-def _run(reference: str, scenario: str, mode: str, seed: int) -> dict:
+def _run(reference: str, scenario: str, mode: str, seed: int, plant: tuple = ()) -> dict:
     from fmus.models.controller import ControllerParams
     from orchestrator.study.experiment import by_component, run_values
 
-    overrides = {"estimator.seed": seed}
+    overrides = {"estimator.seed": seed, **{f"plant.{k}": v for k, v in plant}}
     r = run_closed_loop(scenario, reference, mode, overrides=overrides)[0]
     ctrl = by_component(run_values(scenario, reference, mode, overrides))["controller"]
     late = r["time"] > 35
@@ -41,8 +42,8 @@ def _run(reference: str, scenario: str, mode: str, seed: int) -> dict:
     }
 
 
-def rms(reference: str, scenario: str, mode: str, seed: int = 0) -> float:
-    return run(reference, scenario, mode, seed)["rms"]
+def rms(reference: str, scenario: str, mode: str, seed: int = 0, **plant) -> float:
+    return run(reference, scenario, mode, seed, **plant)["rms"]
 
 
 def table(references, with_ab: bool) -> dict:

@@ -30,3 +30,15 @@ def test_a_second_seed_keeps_the_composite_mode_s_claims(reference, scenario):
     abforo, oracle, composite = (rms(reference, scenario, m, seed=1) for m in ("ABFORO", "oracle", "composite"))
     assert composite <= 1.05 * oracle
     assert composite <= abforo
+
+
+@pytest.mark.parametrize("reference, scenario, plant", [("R1", "S3", {"J_load": 0.05}),
+                                                       ("R1", "S2", {"counts_per_rev": 10000})])
+def test_hidden_variants_keep_the_composite_mode_s_claims(reference, scenario, plant):
+    # a plant the controller is not told about: 20 % more inertia (J_load = 0.05 kg m2),
+    # or a 10000 counts/rev encoder. Measured composite / oracle 0.988 and 0.880,
+    # composite / ABFORO 0.902 and 0.766 (the oracle's nominal model is told the
+    # plant's friction, not its J or its encoder)
+    abforo, oracle, composite = (rms(reference, scenario, m, **plant) for m in ("ABFORO", "oracle", "composite"))
+    assert composite <= 1.05 * oracle
+    assert composite <= abforo

@@ -169,7 +169,7 @@ def test_lyapunov_function_does_not_increase_in_the_composite_mode():
     # matched plant and controller, ideal sensing: the least squares are exact (b_a =
     # R_a alpha), so the composite term adds -kappa x^T (A + eps I)^-1 A x <= 0 to
     # dV_4/dt: V_4 must not rise by more than the paper's 1e-5 of V_4(0) (measured
-    # 2.4e-7, as in ABFORO), and falls far below ABFORO's 0.58 (measured 0.094)
+    # 2.4e-7, as in ABFORO), and falls far below ABFORO's 0.60 (measured 0.094)
     trace = {}
     V = lyapunov_run(trace=trace, **COMPOSITE_SIGN_TEST)
     assert largest_rise(V) <= 1e-5 * V[0]
@@ -226,6 +226,7 @@ def test_the_state_round_trips_in_the_composite_mode():
     assert other.state() == ctrl.state()
 
 
+@pytest.mark.soak
 def test_300_s_of_drift_keep_every_estimate_bounded():
     # S3's lubrication change as a slow drift (T_c, T_s up 30 % with a 60 s time constant,
     # sigma_2 doubled), the composite mode as shipped, 40000 counts/rev
@@ -251,3 +252,21 @@ def test_300_s_of_drift_keep_every_estimate_bounded():
     late = np.sqrt(np.mean(e[t > 280] ** 2))
     assert late < 1.5 * early
     assert result["controller.composite_on"].max() == 1.0  # the drift engaged the composite term
+
+
+@pytest.mark.benchmark
+def test_on_a_reference_that_barely_moves_the_composite_term_stays_off():
+    # the excitation probe of cosim compare (R1 at 0.002 rad, +-13 counts, S2), 20 s: the
+    # least squares' weakest direction gets at most 0.08 of the information the term
+    # needs (measured 0.076 over 40 s), so the term never acts and the run is ABFORO's
+    # bit for bit; on R1 itself (0.05 rad) it engages at 4.2 s (docs/benchmark.md)
+    from orchestrator.study.experiment import PROBE
+    from orchestrator.study.runner import run_closed_loop
+
+    runs = {m: run_closed_loop(PROBE["scenario"], PROBE["reference"], m, stop_time=20.0,
+                               overrides=PROBE["overrides"])[0] for m in ("ABFORO", "composite")}
+    c = runs["composite"]
+    assert c["controller.composite_on"].max() == 0.0
+    assert 0.0 < c["controller.excitation"].max() < 0.1
+    for name in ("controller.u", "plant.q_true", "controller.alpha0_hat", "controller.alpha3_hat"):
+        assert np.array_equal(runs["ABFORO"][name], c[name]), name
