@@ -132,6 +132,7 @@ class TimingMonitor:
         self.max_newest_age = 0.0  # s, the oldest the newest sample has been
         self._zero: float | None = None  # ns, host - rig clock at zero lateness
         self._last_rig_ns = 0
+        self.tap = None          # the live scope's: each sample's timing once its command went out
 
     def arrival(self, s: Sample) -> float:
         """Record a sample's lateness (s) and return it."""
@@ -151,6 +152,8 @@ class TimingMonitor:
     def sent(self, arrival_ns: int, now_ns: int) -> None:
         self.cycle[self.n] = (now_ns - arrival_ns) * 1e-9
         self.n += 1
+        if self.tap is not None:
+            self.tap.sample(self.lateness[self.n - 1], self.cycle[self.n - 1], self.misses)
 
     def report(self) -> dict:
         """p50/p99/max of cycle time and lateness (ms), a histogram, misses and losses."""
@@ -387,9 +390,10 @@ class RigComponent(ModelComponent):
 
     owns_clock = True
 
-    def __init__(self, name: str, backend: RigBackend, step: float):
+    def __init__(self, name: str, backend: RigBackend, step: float, tap=None):
         self.backend = backend
         self.step = step
+        self.tap = tap  # the live scope's (orchestrator.scope), or None
         super().__init__(name, BallScrewRig)
         self.instance = ModelInstance(BallScrewRig, factory=BallScrewRig.factory(backend))
         self._t0 = 0.0
@@ -398,6 +402,7 @@ class RigComponent(ModelComponent):
     def initialize(self, start_time: float, stop_time: float | None) -> None:
         super().initialize(start_time, stop_time)
         self.instance.model.open(self.step)
+        self.instance.model.timing.tap = self.tap
 
     def start_clock(self, t0: float) -> float:
         """Start the rig; its first sample is at t0."""

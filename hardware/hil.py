@@ -69,13 +69,14 @@ def _session(rig, priority, warn, report):
 
 def run_hil(system: str | Path, rig_url: str, *, component: str = "plant", stop_time=None, step=None,
             parameter_sets=(), overrides=None, output=None, record=None, overrun: str = "warn",
-            priority: int | None = 50, warn=print, report=print):
+            priority: int | None = 50, warn=print, report=print, tap=None):
     """Run a system with the rig in place of ``component``; returns (result, info).
 
     The rig URL is checked first (:func:`hardware.backends.open_backend`): bad input is
     one UsageError before anything is loaded. The timing report goes to ``report`` and
     to ``<output>.timing.json`` (with the run's output set) on every way out of a run
-    that recorded something.
+    that recorded something. ``tap``: the live scope's (orchestrator.scope): the rows,
+    and every sample's timing.
     """
     from orchestrator.cosim.system import run_system
 
@@ -90,7 +91,8 @@ def run_hil(system: str | Path, rig_url: str, *, component: str = "plant", stop_
     with hil_session(component, priority, warn, report) as session:
         return run_system(system, stop_time=stop_time, step=period, parameter_sets=parameter_sets,
                           overrides=overrides, record=record, output=output, backend="fmu", keep=output is None,
-                          replace={component: lambda name: RigComponent(name, backend, period)}, session=session)
+                          replace={component: lambda name: RigComponent(name, backend, period, tap)}, session=session,
+                          tap=tap)
 
 
 # -- the virtual rig --------------------------------------------------------------------------

@@ -236,7 +236,7 @@ class Master:
 
     def run(self, start_time: float, stop_time: float, record: Sequence[str] | None = None,
             csv_path=None, progress: Callable[[float], None] | None = None,
-            pacer=None, keep: bool = True, sink: Callable[[np.ndarray], None] | None = None
+            pacer=None, keep: bool = True, sink: Callable[[np.ndarray], None] | None = None, tap=None
             ) -> tuple[np.ndarray, RunStats]:
         """Step from start_time to stop_time (after :meth:`initialize`).
 
@@ -256,6 +256,8 @@ class Master:
             recorder = Recorder(names, csv_path, keep=keep, sink=sink)
         except OSError as exc:
             raise UsageError(f"cannot write {csv_path}: {exc.strerror or exc}") from None
+        if tap is not None:
+            tap.begin(names, start_time, stop_time, self.step)
         stats = RunStats()
         failure: CosimError | None = None
         t0 = _time.perf_counter()
@@ -265,7 +267,7 @@ class Master:
         loop = self._device_loop if self.device is not None else self._loop
         try:
             with signals.scope(), signals.deferred(reraise=False):  # stop between two steps, never inside
-                loop(start_time, n, schedule, recorder, stats, clock, progress, pacer)
+                loop(start_time, n, schedule, recorder, stats, clock, progress, pacer, tap)
         except signals.Stopped as exc:  # a safe point outside the loop's own check (the pacer's sleep)
             stats.interrupted, stats.signal = True, exc.signum
         except KeyboardInterrupt:
@@ -315,7 +317,7 @@ class Master:
                              f"{self.step:g} s steps; choose a stop time that is")
         return n
 
-    def _loop(self, start_time, n, schedule, recorder, stats, clock, progress, pacer) -> None:
+    def _loop(self, start_time, n, schedule, recorder, stats, clock, progress, pacer, tap=None) -> None:
         """The n steps: exchange and record at t_k, then every do_step; the last point without a step."""
         h = self.step
         if pacer is not None:
@@ -328,7 +330,9 @@ class Master:
             t = clock["t"] = start_time + k * h
             if pacer is not None:
                 pacer.wait(t)  # the step starts (and samples) at its deadline
-            recorder.append(t, self.exchange(schedule))
+            row = recorder.append(t, self.exchange(schedule))
+            if tap is not None:
+                tap.row(row)
             for comp in self.components:
                 comp.do_step(t, h)
             recorder.maybe_flush()  # after the step's calls: in a rig's cycle, after the command went out
@@ -338,9 +342,11 @@ class Master:
             if not k & 255:
                 watch.look(k + 1)
         t = clock["t"] = start_time + n * h
-        recorder.append(t, self.exchange(schedule))
+        row = recorder.append(t, self.exchange(schedule))
+        if tap is not None:
+            tap.row(row)
 
-    def _device_loop(self, start_time, n, schedule, recorder, stats, clock, progress, pacer) -> None:
+    def _device_loop(self, start_time, n, schedule, recorder, stats, clock, progress, pacer, tap) -> None:
         """The cycles on a device's clock (module docstring): from its first sample to the
         first at or after start_time + n h."""
         h, device = self.step, self.device
@@ -349,7 +355,9 @@ class Master:
         watch = _CostWatch(n)
         t = clock["t"] = device.start_clock(start_time)
         while True:
-            recorder.append(t, self.exchange(schedule))
+            row = recorder.append(t, self.exchange(schedule))
+            if tap is not None:
+                tap.row(row)
             stats.time = t
             if t >= stop:
                 return
