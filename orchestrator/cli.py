@@ -122,11 +122,13 @@ RUN = Command("run", "run a system file (.ssp, SSP folder or .ssd) with the mast
 
 # -- compare ----------------------------------------------------------------------------------------
 def _add_compare(p: argparse.ArgumentParser) -> None:
-    from .study.experiment import REFERENCES, SCENARIOS, STOP_TIME
+    from .study.experiment import MODES, REFERENCES, SCENARIOS, STOP_TIME
 
     p.add_argument("--scenario", choices=[*SCENARIOS, "all"], default="all")
     p.add_argument("--reference", choices=[*REFERENCES, "all"], default="R1",
                    help="R1 (default), R2, R3, or all: every reference in one report, DIR/<reference>/ each")
+    p.add_argument("--mode", default="all", metavar="MODE[,MODE...]",
+                   help=f"the modes to run, comma-separated, of {', '.join(MODES)} (default all)")
     p.add_argument("--set", action="append", metavar="COMP.VAR=VALUE", help="override for every run (repeatable)")
     p.add_argument("--set-file", action="append", metavar="[COMP=]FILE.ssv",
                    help="the nominal model every row but the oracle is told, e.g. results/identify/controller.ssv")
@@ -156,7 +158,7 @@ def _check_compare(args) -> _Compare:
     job = CompareJob(scenarios=list(SCENARIOS) if args.scenario == "all" else [args.scenario],
                      references=args.reference, overrides=overrides_from(args.set), out=Path(args.out),
                      system=args.system, backend=args.backend, stop_time=args.stop_time, jobs=args.jobs,
-                     nominal=values_from_set_files(args.set_file))
+                     nominal=values_from_set_files(args.set_file), modes=args.mode)
     job.check(system=build is None)  # a system still to build is checked once built
     return _Compare(job, build)
 
@@ -174,7 +176,7 @@ def _cmd_compare(args, checked: _Compare) -> int:
     return 0
 
 
-COMPARE = Command("compare", "the paper's comparison: AB, ABFO, ABFORO, oracle per scenario", _add_compare,
+COMPARE = Command("compare", "the paper's comparison: AB, ABFO, ABFORO, oracle, composite per scenario", _add_compare,
                   _cmd_compare, _check_compare, stopped=UNTOUCHED)
 
 

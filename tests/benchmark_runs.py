@@ -15,17 +15,18 @@ SCENARIOS = ("S1", "S2", "S3", "S4")
 LEARNED = ("ABFO", "ABFORO", "oracle")  # on every reference; AB on R1 (it is 2-6x above the rest)
 
 
-def run(reference: str, scenario: str, mode: str, seed: int = 0) -> dict:
-    """One 40 s run, reduced to what the tests read (the recorded rows are not kept)."""
-    return _run(reference, scenario, mode, seed)
+def run(reference: str, scenario: str, mode: str, seed: int = 0, **plant) -> dict:
+    """One 40 s run, reduced to what the tests read (the recorded rows are not kept);
+    ``plant``: plant parameters the controller is not told (a hidden variant)."""
+    return _run(reference, scenario, mode, seed, tuple(sorted(plant.items())))
 
 
 @functools.lru_cache(maxsize=None)
-def _run(reference: str, scenario: str, mode: str, seed: int) -> dict:
+def _run(reference: str, scenario: str, mode: str, seed: int, plant: tuple = ()) -> dict:
     from fmus.models.controller import ControllerParams
     from orchestrator.study.experiment import by_component, run_values
 
-    overrides = {"estimator.seed": seed}
+    overrides = {"estimator.seed": seed, **{f"plant.{k}": v for k, v in plant}}
     r = run_closed_loop(scenario, reference, mode, overrides=overrides)[0]
     ctrl = by_component(run_values(scenario, reference, mode, overrides))["controller"]
     late = r["time"] > 35
@@ -41,14 +42,21 @@ def _run(reference: str, scenario: str, mode: str, seed: int) -> dict:
     }
 
 
-def rms(reference: str, scenario: str, mode: str, seed: int = 0) -> float:
-    return run(reference, scenario, mode, seed)["rms"]
+def rms(reference: str, scenario: str, mode: str, seed: int = 0, **plant) -> float:
+    return run(reference, scenario, mode, seed, **plant)["rms"]
 
 
 def table(references, with_ab: bool) -> dict:
     """{(reference, scenario, mode): RMS error} for ABFO, ABFORO, the oracle (and AB)."""
     modes = LEARNED + (("AB",) if with_ab else ())
     return {(r, s, m): rms(r, s, m) for r in references for s in SCENARIOS for m in modes}
+
+
+def check_the_composite_mode(table, reference, scenario):
+    # the composite mode (controller mode 4) within 5 % of the oracle and never above ABFORO
+    composite = rms(reference, scenario, "composite")
+    assert composite <= 1.05 * table[reference, scenario, "oracle"]
+    assert composite <= table[reference, scenario, "ABFORO"]
 
 
 def check_oracle_is_the_floor(table, reference, scenario):

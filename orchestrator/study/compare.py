@@ -1,7 +1,7 @@
 """``cosim compare``: the paper's comparison on the FMUs through the master.
 
-Every requested scenario runs AB, ABFO, ABFORO and the oracle (docs/benchmark.md) from
-the shipped system file, each run's start values from :func:`.experiment.run_values`;
+Every requested scenario runs the requested modes (default all: AB, ABFO, ABFORO, the
+oracle and the composite mode; docs/benchmark.md) from the shipped system file, each run's start values from :func:`.experiment.run_values`;
 runs go to parallel processes (an :class:`orchestrator.cosim.executors.Executor`) when
 the machine has cores to spare. A comparison is one record, :class:`CompareJob`,
 checked whole before anything starts (:meth:`CompareJob.check`). Writes DIR/results.json,
@@ -23,7 +23,7 @@ from orchestrator.cosim.errors import CosimError, OutputError, UsageError
 from orchestrator.cosim.executors import Executor, LocalExecutor, Progress, Task, stopped
 from orchestrator.cosim.outputs import OutputFolder, check_writable_folder
 
-from .experiment import MODES, RECORD, REFERENCES, SCENARIOS, STEP, STOP_TIME, evaluate_claims, run_values, \
+from .experiment import MODES, PROBE, RECORD, REFERENCES, SCENARIOS, STEP, STOP_TIME, evaluate_claims, run_values, \
     window_for
 from .report import write_report, write_summary
 from .streams import RunSink, plot_every
@@ -67,7 +67,11 @@ class CompareJob:
     report.md, figures) and DIR/results.json holds them all under ``"references"``,
     with DIR/report.md the tables. ``nominal``: "controller.var" -> value, the nominal
     model every row but the oracle is told (``--set-file DIR/controller.ssv`` from
-    ``cosim identify``).
+    ``cosim identify``). ``modes``: ``"all"``, a comma-separated text or a sequence of
+    names from MODES; the claims are checked for the modes run
+    (:func:`.experiment.evaluate_claims`). With the composite mode and the probe's
+    scenario among the runs, the probe (:data:`.experiment.PROBE`, a reference that
+    barely moves) runs too, ABFORO (if selected) and the composite mode.
     """
 
     scenarios: Sequence[str] = tuple(SCENARIOS)
@@ -80,6 +84,20 @@ class CompareJob:
     jobs: int | None = None
     nominal: dict = field(default_factory=dict)
     show_progress: bool = True
+    modes: str | Sequence[str] = "all"
+
+    @property
+    def mode_list(self) -> list[str]:
+        return modes_from(self.modes)
+
+    @property
+    def probe_modes(self) -> list[str]:
+        """The modes the excitation probe runs (none unless the composite mode and the
+        probe's scenario are among the runs)."""
+        modes = self.mode_list
+        if "composite" not in modes or PROBE["scenario"] not in self.scenarios:
+            return []
+        return [m for m in ("ABFORO", "composite") if m in modes]
 
     @property
     def single(self) -> bool:
@@ -90,10 +108,15 @@ class CompareJob:
         return references_from(self.references)
 
     def runs(self) -> list[tuple[tuple[str, str, str], Task]]:
-        """(reference, scenario, mode) and its task, for every row."""
-        return [((r, s, m), Task(run_one, (str(self.system), s, r, m, self.overrides, self.backend, self.stop_time,
+        """(reference, scenario, mode) and its task, for every row; then the probe's,
+        as ("probe", scenario, mode)."""
+        rows = [((r, s, m), Task(run_one, (str(self.system), s, r, m, self.overrides, self.backend, self.stop_time,
                                            self.nominal)))
-                for r in self.reference_list for s in self.scenarios for m in MODES]
+                for r in self.reference_list for s in self.scenarios for m in self.mode_list]
+        s, overrides = PROBE["scenario"], {**self.overrides, **PROBE["overrides"]}
+        return rows + [(("probe", s, m), Task(run_one, (str(self.system), s, PROBE["reference"], m, overrides,
+                                                       self.backend, self.stop_time, self.nominal)))
+                       for m in self.probe_modes]
 
     def check(self, system: bool = True) -> None:
         """Everything before anything starts (one UsageError): the names, the span, the
@@ -102,6 +125,7 @@ class CompareJob:
             if s not in SCENARIOS:
                 raise UsageError(f"unknown scenario {s!r}; use one of {', '.join(SCENARIOS)} or all")
         self.reference_list  # noqa: B018 - checks the names
+        self.mode_list  # noqa: B018
         self.out = Path(self.out)
         check_writable_folder(self.out, "--out")
         if self.stop_time < 2 * STEP:
@@ -116,8 +140,8 @@ class CompareJob:
         if not Path(self.system).exists():
             raise UsageError(f"system file {self.system} does not exist; run 'cosim build' first")
         seen = preview(self.system, self.backend)
-        for (r, s, m), _ in self.runs():
-            values = run_values(s, r, m, self.overrides, self.nominal)
+        for (r, s, m), task in self.runs():
+            values = run_values(s, task.args[2], m, task.args[4], self.nominal)
             check_run(self.system, RunOptions(stop_time=self.stop_time, overrides=values, record=RECORD,
                                               backend=self.backend), system=seen)
 
@@ -126,11 +150,11 @@ def compare(scenarios: Sequence[str] = tuple(SCENARIOS), reference: str | Sequen
             overrides: dict | None = None, out: str | Path = "results/compare",
             system: str | Path = "systems/ballscrew.ssp", backend: str = "fmu",
             stop_time: float = STOP_TIME, jobs: int | None = None, show_progress: bool = True,
-            nominal: dict | None = None) -> dict:
+            nominal: dict | None = None, modes: str | Sequence[str] = "all") -> dict:
     """Run the comparison and write DIR/results.json and the report; returns the results
     (the fields are :class:`CompareJob`'s)."""
     job = CompareJob(list(scenarios), reference, dict(overrides or {}), Path(out), system, backend, stop_time, jobs,
-                     dict(nominal or {}), show_progress)
+                     dict(nominal or {}), show_progress, modes)
     job.check()
     return run_compare(job)
 
@@ -143,6 +167,17 @@ def references_from(reference: str | Sequence[str]) -> list[str]:
     if unknown or not reference:
         raise UsageError(f"unknown reference {(unknown or [''])[0]!r}; use one of {', '.join(REFERENCES)} or all")
     return list(dict.fromkeys(reference))
+
+
+def modes_from(modes: str | Sequence[str]) -> list[str]:
+    """"all", "ABFORO,composite" or a sequence of names -> the modes, checked, in MODES order."""
+    if isinstance(modes, str):
+        modes = list(MODES) if modes == "all" else [m.strip() for m in modes.split(",")]
+    unknown = [m for m in modes if m not in MODES]
+    if unknown or not modes:
+        raise UsageError(f"unknown mode {(unknown or [''])[0]!r}; use some of {', '.join(MODES)} "
+                         "(comma-separated) or all")
+    return [m for m in MODES if m in modes]
 
 
 def run_compare(job: CompareJob, executor: Executor | None = None) -> dict:
@@ -158,7 +193,7 @@ def run_compare(job: CompareJob, executor: Executor | None = None) -> dict:
             raise OutputError(f"cannot write the results in {job.out}: {exc.strerror or exc}; the previous results "
                               "there are untouched") from None
         outset.publish("completed", command="compare", system=str(job.system), references=job.reference_list,
-                       scenarios=list(job.scenarios), stop_time=job.stop_time)
+                       scenarios=list(job.scenarios), modes=job.mode_list, stop_time=job.stop_time)
     return results
 
 
@@ -166,15 +201,21 @@ def _write(job: CompareJob, outcomes: dict, folder: Path, wall_time: float) -> d
     common = {"window": list(window_for(job.stop_time)), "stop_time": job.stop_time, "step": STEP,
               "backend": job.backend, "system": str(job.system), "overrides": job.overrides, "nominal": job.nominal,
               "wall_time_s": wall_time, "fmu_sha256": next(iter(outcomes.values()))["fmu_sha256"]}
+    probe = job.probe_modes
+    if probe:  # the composite mode's excitation probe (experiment.PROBE)
+        common["probe"] = {"text": PROBE["text"], "scenario": PROBE["scenario"],
+                           "modes": {m: outcomes["probe", PROBE["scenario"], m]["metrics"] for m in probe}}
+    probe_series = {m: outcomes["probe", PROBE["scenario"], m]["series"] for m in probe}
     per_reference = {}
     for r in job.reference_list:
-        table = {s: {m: outcomes[r, s, m]["metrics"] for m in MODES} for s in job.scenarios}
+        table = {s: {m: outcomes[r, s, m]["metrics"] for m in job.mode_list} for s in job.scenarios}
         per_reference[r] = {"reference": r, "scenarios": table, "checks": evaluate_claims(table, r), **common}
     for r, results in per_reference.items():  # one reference: DIR itself; several: DIR/<reference>/
         where = folder if job.single else folder / r
         where.mkdir(exist_ok=True)
         (where / "results.json").write_text(json.dumps(results, indent=2))
-        write_report(where, results, {(s, m): v["series"] for (rr, s, m), v in outcomes.items() if rr == r})
+        write_report(where, results, {(s, m): v["series"] for (rr, s, m), v in outcomes.items() if rr == r},
+                     probe_series)
     if job.single:
         return per_reference[job.reference_list[0]]
     results = {"references": per_reference, **common}
@@ -211,4 +252,4 @@ def _run_all(ex: Executor, runs, job: CompareJob) -> dict[tuple[str, ...], dict]
     return outcomes
 
 
-__all__ = ["compare", "CompareJob", "run_compare", "references_from", "run_one"]
+__all__ = ["compare", "CompareJob", "run_compare", "modes_from", "references_from", "run_one"]
