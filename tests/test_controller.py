@@ -141,6 +141,7 @@ def test_lyapunov_function_with_the_network_in_the_loop():
 
 
 @pytest.mark.parametrize("flip", RATES)
+@pytest.mark.slow
 def test_lyapunov_test_with_the_network_still_catches_each_flipped_sign(flip):
     # the network in the loop does not mask a wrong sign: with any one sign flipped,
     # V_4 - W climbs by > 1e-2 of V_4(0) (measured: 0.043 for alpha0_hat, the weakest

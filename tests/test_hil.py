@@ -134,6 +134,7 @@ def one_line(stderr: str, must: str) -> None:
 
 
 # -- the closed loop on the rig --------------------------------------------------------------
+@pytest.mark.slow
 def test_hil_over_udp_tracks_like_the_simulation(system, rig_factory, tmp_path):
     # 10 s at 1 kHz on loopback with the default policies (the stale-sample check on): not
     # stopped on the loaded machine; the measured tracking error over [5, 10] s against the
@@ -218,6 +219,7 @@ def test_bad_hardware_arguments(system, args, message):
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_hil_over_a_serial_link(system, rig_factory, tmp_path):
     # the same PDUs over a pseudo-terminal (COBS + CRC-16 framing)
     rig = rig_factory(listen="serial://pty")
@@ -484,6 +486,7 @@ def test_a_frozen_encoder_stops_the_run_before_the_axis_runs_away(system, rig_fa
     assert np.max(np.abs(rows["q_true"][after] - rows["q_true"][after][0])) < 0.1
 
 
+@pytest.mark.slow
 def test_counter_wrap_is_undone(system, rig_factory, tmp_path):
     # the rig's 32-bit counter starts 100 counts below the wrap: R1 crosses it in 0.2 s.
     # A wrap is not a fault for the adapter: the run completes and tracks as without it.

@@ -115,6 +115,7 @@ def test_fit_json_and_report(s2):
 
 # -- the nominal model in the controller (issue 14) ----------------------------------------
 
+@pytest.mark.slow
 def test_abfo_with_the_identified_model(s2):
     def rms(nominal):
         result, _ = run_closed_loop("S2", "R1", "ABFO",
@@ -128,6 +129,7 @@ def test_abfo_with_the_identified_model(s2):
 
 # -- the FMU path, and any component in the plant's place --------------------------------------
 
+@pytest.mark.slow
 def test_through_the_fmus(system, s2):
     fmu = identify(system, parameter_sets=["S2"], backend="fmu", seed=0)
     true = true_friction()
@@ -166,6 +168,7 @@ class InterfaceOnly(Component):
         self.inner.do_step(t, dt)
 
 
+@pytest.mark.slow
 def test_any_component_with_the_plant_interface_can_be_the_plant():
     plant = InterfaceOnly(ModelComponent("plant", BallScrewPlant))
     result = identify(None, plant=plant, overrides={**S2, **FAST})
@@ -214,6 +217,7 @@ def test_a_torque_limit_below_break_away_stops_with_u_0(system, tmp_path):
     assert np.max(np.abs(rows["experiment.u"])) == pytest.approx(0.1)
 
 
+@pytest.mark.slow
 def test_a_limit_hit_during_the_run_commands_0_and_says_so(system, tmp_path):
     # a load larger than break-away appears during the open-loop torque tests: the axis runs away
     plan = build_plan(ExperimentParams.from_flat({k.split(".")[1]: v for k, v in FAST.items()}))
@@ -232,6 +236,7 @@ def test_a_limit_hit_during_the_run_commands_0_and_says_so(system, tmp_path):
     ({"experiment.v_min": 0.1}, "no Stribeck drop it can resolve"),
     ({"experiment.presliding_fraction": 0.03}, "encoder counts peak to peak, too few to resolve sigma_0"),
 ])
+@pytest.mark.slow
 def test_an_experiment_that_cannot_excite_the_friction_is_refused(system, settings, message):
     with pytest.raises(UsageError) as e:
         identify(system, parameter_sets=["S2"], backend="inprocess", overrides={**FAST, **settings})
@@ -347,6 +352,7 @@ def test_the_uncertainty_of_each_parameter_matches_the_bootstrap_spread_of_the_s
 
 # -- the command line's side --------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_command_line_options_and_entry_point(system, tmp_path, capsys):
     parser = add_arguments(argparse.ArgumentParser())
     args = parser.parse_args([str(system), "--parameter-set", "S2", "--backend", "inprocess", "--out", str(tmp_path),

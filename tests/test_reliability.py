@@ -357,6 +357,7 @@ def _wait_processing(client, timeout: float = 120) -> None:
 
 
 # -- signals in every phase --------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_signal_in_compare_s_report_exits_130(system, tmp_path):
     out = tmp_path / "cmp"
     status, latency, err = signal_in_phase(tmp_path, "orchestrator.study.compare", "write_report",
@@ -414,6 +415,7 @@ def test_a_signal_in_identify_s_fit_exits_130_and_leaves_no_old_results_beside_t
     assert sorted(p.name for p in out.iterdir()) == ["experiment.csv", "meta.json"]  # no old parameters beside it
 
 
+@pytest.mark.slow
 def test_two_identify_on_one_folder_the_second_is_refused(system, tmp_path):
     out = tmp_path / "id"
     first = process(["identify", system, "--backend", "inprocess", "--out", out], tmp_path)
@@ -490,6 +492,7 @@ def _session_with_timing(system, step):
     return session()
 
 
+@pytest.mark.slow
 def test_a_torn_last_row_of_runs_csv_is_dropped_and_its_run_done_again(system, tmp_path):
     from orchestrator.study.sweep import Study, sweep
 
@@ -548,6 +551,7 @@ def _umount(disk: Path) -> None:
     subprocess.run(["umount", str(disk)], capture_output=True)
 
 
+@pytest.mark.slow
 def test_full_disks_one_line_and_the_previous_results_untouched(system, tmp_path):
     disk = _mount_tiny(tmp_path)
     tmpdir = tmp_path / "tmp"

@@ -130,6 +130,7 @@ def check_rows(plot: dict, series: dict, log, indices=(0.1, 0.5, 0.9, 1.0)) -> N
 
 
 # -- a real-time run ------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_live_page_follows_a_realtime_run_and_plots_its_rows(system, browser, tmp_path):
     out = tmp_path / "run.csv"
     proc, url = start("run", system, "--stop-time", 6, "--realtime", "--parameter-set", "ABFO", "--scope", 0,
@@ -253,6 +254,7 @@ def _stop_from_the_page(page, proc) -> dict:
             "message": page.inner_text("#message")}
 
 
+@pytest.mark.slow
 def test_stop_control_ends_a_hil_run_like_ctrl_c(stopped_hil):
     r = stopped_hil
     assert r["returncode"] == 130, r["stderr"]
@@ -291,6 +293,7 @@ def test_hil_page_shows_the_loops_timing_as_the_report_has_it(stopped_hil):
 
 
 # -- recorded runs --------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_recorded_hil_log_and_its_shadow_replay_overlaid(stopped_hil, browser, system, tmp_path):
     hil_log = stopped_hil["out"]
     shadow = subprocess.run([sys.executable, "-m", "orchestrator", "shadow", str(hil_log), "--system", str(system),

@@ -61,6 +61,7 @@ def readable(out: Path) -> int:
 
 # -- 1, 2: a signal at any moment of a run's start-up or stepping ------------------------------
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.slow
 def test_a_signal_at_a_random_moment(system, tmp_path, sig, status):
     rng = random.Random(1234 + sig)
     early = 0

@@ -32,6 +32,7 @@ def small(system, **kw) -> Study:
     return Study(**{**base, **kw})
 
 
+@pytest.mark.slow
 def test_a_study_runs_every_sample_and_mode_reproducibly(system, tmp_path):
     summary = sweep(small(system), tmp_path / "a", jobs=2, show_progress=False)
     assert summary["completed"] == 6 and summary["failed"] == 0
@@ -87,6 +88,7 @@ def _kill_self(progress):
     os.kill(os.getpid(), signal.SIGKILL)
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_what_finished_and_a_rerun_resumes(system, tmp_path):
     out = tmp_path / "r"
     args = [sys.executable, "-m", "orchestrator", "sweep", str(system), "--vary", "plant.friction_scale=0.8:1.4",
@@ -116,6 +118,7 @@ def test_another_study_in_the_same_folder_is_refused(system, tmp_path):
         sweep(small(system, samples=2, modes=["ABFO"]), tmp_path / "s", jobs=1, show_progress=False)
 
 
+@pytest.mark.slow
 def test_dask_cluster_gives_the_local_numbers(system, tmp_path):
     distributed = pytest.importorskip("distributed")
     study = small(system, samples=2)
@@ -129,6 +132,7 @@ def test_dask_cluster_gives_the_local_numbers(system, tmp_path):
     assert a == b  # the FMUs ran in the workers' own processes and gave the same numbers
 
 
+@pytest.mark.slow
 def test_study_file_and_bad_input(system, tmp_path):
     toml = tmp_path / "study.toml"
     toml.write_text(f'system = "{system}"\nmodes = ["ABFO"]\nsamples = 1\nstop_time = 1.0\n'

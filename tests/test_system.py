@@ -353,6 +353,7 @@ def test_algebraic_loop_is_named(system, tmp_path):
 
 
 # -- the comparison -------------------------------------------------------------------------
+@pytest.mark.slow
 def test_compare_writes_results_and_report(system, tmp_path):
     r = cosim("compare", "--scenario", "S4", "--system", system, "--out", tmp_path, "--stop-time", "4")
     assert r.returncode == 0, r.stderr
@@ -376,6 +377,7 @@ def test_compare_writes_results_and_report(system, tmp_path):
     assert "S4" in r.stdout and "report:" in r.stdout
 
 
+@pytest.mark.slow
 def test_compare_on_every_reference_writes_one_report(system, tmp_path):
     # --reference all: the 12 runs in one pool; DIR/<ref>/ in the one-reference shape, the
     # claims each reference makes (S4 <= 0.7 only on R1), one report with every table

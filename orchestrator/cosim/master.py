@@ -249,21 +249,18 @@ class Master:
         for an FMI call) that carries them (``result``, ``stats``, ``time``).
         """
         n = self.step_count(start_time, stop_time)
+        if pacer is not None and self.device is not None:
+            raise UsageError(f"component {self.device.name!r} owns the clock; a run on it cannot be paced as well")
         names = list(record) if record is not None else [
             f"{c.name}.{o}" for c in self.components for o in c.outputs()]
         schedule = self.schedule(names)
-        try:
-            recorder = Recorder(names, csv_path, keep=keep, sink=sink)
-        except OSError as exc:
-            raise UsageError(f"cannot write {csv_path}: {exc.strerror or exc}") from None
+        recorder = self._recorder(names, csv_path, keep, sink)
         if tap is not None:
             tap.begin(names, start_time, stop_time, self.step)
         stats = RunStats()
         failure: CosimError | None = None
         t0 = _time.perf_counter()
         clock = {"t": start_time}
-        if pacer is not None and self.device is not None:
-            raise UsageError(f"component {self.device.name!r} owns the clock; a run on it cannot be paced as well")
         loop = self._device_loop if self.device is not None else self._loop
         try:
             with signals.scope(), signals.deferred(reraise=False):  # stop between two steps, never inside
@@ -295,6 +292,13 @@ class Master:
             failure.result, failure.stats, failure.time = result, stats, t
             raise failure
         return result, stats
+
+    @staticmethod
+    def _recorder(names, csv_path, keep, sink) -> Recorder:
+        try:
+            return Recorder(names, csv_path, keep=keep, sink=sink)
+        except OSError as exc:
+            raise UsageError(f"cannot write {csv_path}: {exc.strerror or exc}") from None
 
     def step_count(self, start_time: float, stop_time: float) -> int:
         """The number of steps from start to stop, checked (whole, finite, not absurd)."""
