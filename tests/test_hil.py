@@ -39,6 +39,13 @@ class Rig:
     on a port the system chose: no port is picked here and then taken by someone else)."""
 
     def __init__(self, tmp: Path, *args: str, listen: str | None = None):
+        # the rig's own watchdog at 0.5 s unless a test sets it: these tests check how the host
+        # reacts (a silent rig, late or lost samples, a limit, a signal), and the product's
+        # 50 ms default tripped first when the host stalled longer on a loaded machine (CI,
+        # random order seed 809378: "watchdog tripped ... at sample 650", 0.35 s before the
+        # silent fault). The watchdog itself: tests/test_virtual_rig.py, tests/test_backends.py
+        if "--watchdog" not in args:
+            args = ("--watchdog", "0.5", *args)
         self.log = tmp / f"rig_{next(_RIGS)}.csv"
         self.capture = self.log.with_suffix(".wire.txt")
         self.listen = listen or "udp://127.0.0.1:0"

@@ -216,8 +216,11 @@ def stopped_hil(system, browser, tmp_path_factory):
     """``cosim hil --scope`` against the virtual rig, stopped from the page after 1 s."""
     tmp = tmp_path_factory.mktemp("hil")
     rig_log, out = tmp / "rig.csv", tmp / "hil.csv"
+    # the rig's watchdog at 0.5 s (the default 50 ms trips when the host stalls under load:
+    # tests/test_hil.py's Rig); the page's stop control is what this checks
     rig = subprocess.Popen([sys.executable, "-m", "orchestrator", "rig", "--listen", "udp://127.0.0.1:0",
-                            "--log", str(rig_log), "--once"], env=ENV, cwd=ROOT, stdout=subprocess.PIPE,
+                            "--watchdog", "0.5", "--log", str(rig_log), "--once"], env=ENV, cwd=ROOT,
+                           stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
     try:
         line = rig.stdout.readline()
