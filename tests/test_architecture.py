@@ -51,6 +51,20 @@ def test_the_generic_package_imports_without_the_study():
     assert int(r.stdout) >= 8
 
 
+def test_the_front_door_starts_without_the_optimizers():
+    # every command line imports orchestrator.cli; scipy.optimize (0.45 s of the 0.9 s a
+    # bare `cosim --help` took) is identify's fit only, imported where the fit runs
+    # (the parser built, not main(): the command line leaves by os._exit, which would hide
+    # a failed assertion's status)
+    code = ("import sys\n"
+            "from orchestrator.cli import build_parser\n"
+            "build_parser()  # every command's options\n"
+            "print('orchestrator.identify.cli' in sys.modules, 'scipy.optimize' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["True", "False"]
+
+
 def test_no_import_cycles_and_no_long_functions():
     tool = ROOT.parent / "shared" / "tools" / "structure.py"
     if not tool.exists():

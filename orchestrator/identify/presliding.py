@@ -36,7 +36,6 @@ import math
 from typing import Mapping
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from fmus.models.friction import DYNAMIC, STEADY_STATE, LuGre, LuGreParams
 from fmus.models.plant import substep
@@ -185,6 +184,8 @@ class _Model:
         T_d_max = 0.9 * self.static["T_c"]
         lo = [x0[0] - math.log(20.0), x0[1] - math.log(20.0), -2.0 * s, -T_d_max]
         hi = [x0[0] + math.log(20.0), x0[1] + math.log(20.0), 2.0 * s, T_d_max]
+        from scipy.optimize import least_squares  # here: every command line starts 0.45 s sooner
+
         return least_squares(self.residual, x0, bounds=(lo, hi), method="trf",
                              x_scale=[0.05, 0.05, 0.2 * s, 1e-3 * self.static["T_c"]],
                              diff_step=[1e-4, 1e-4, 1e-4, 1e-3], xtol=1e-10, ftol=1e-10, kwargs={"y": y})
