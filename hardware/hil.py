@@ -169,6 +169,10 @@ def serve_rig(listen: str, plant, *, faults=(), log_path=None, watchdog: float =
             if pty_peer is not None:
                 import os
                 os.close(pty_peer)
+    if stopped["signal"] is not None:  # the way a rig is ended: said in one line, as every command does
+        log = f"; its log: {log_path}" if log_path else ""
+        print(f"cosim: rig stopped by {signal.Signals(stopped['signal']).name}{log}",
+              file=sys.stderr)
     return {None: 0, signal.SIGINT: 130, signal.SIGTERM: 143}[stopped["signal"]]
 
 

@@ -83,3 +83,16 @@ def test_the_watchdog_trips_after_the_time_given_on_the_command_line(rig_process
     assert got is not None, "in 5 sessions the watchdog always tripped before the command arrived"
     applied, tripped = got
     assert abs((tripped - applied) - (round(watchdog / 1e-3) - 1)) <= 1, got
+
+
+@pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_ends_the_rig_with_its_status_and_one_line(rig_process, tmp_path, sig, status):
+    # a rig waiting for a master is ended by a signal, as a user ends it: the command line's
+    # status and one "cosim:" line that says so (bench/soak_signals.py's rule for every command)
+    log = tmp_path / "rig.csv"
+    p, _ = rig_process("--log", str(log))
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=20)
+    assert p.returncode == status
+    said = [ln for ln in err.splitlines() if ln.startswith("cosim")]
+    assert said == [f"cosim: rig stopped by {signal.Signals(sig).name}; its log: {log}"], err
