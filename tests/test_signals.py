@@ -124,6 +124,34 @@ def test_a_stop_reported_by_a_run_is_the_one_raise(reraise, expected):
     assert ("Stopped" in r.stderr) == (reraise == "reraise"), r.stderr
 
 
+FINISHED_ANYWAY = """
+import os, signal, sys
+from orchestrator.cosim import signals
+from orchestrator.frontdoor import Command, build_parser, run
+
+def publish(args, checked):  # a command whose last step (publishing) holds a signal back
+    with signals.deferred(reraise=False):
+        os.kill(os.getpid(), getattr(signal, sys.argv[1]))
+    print("written", flush=True)
+    return 0
+
+signals.install()
+command = Command("publish", "a test command", lambda p: None, publish)
+sys.exit(run(build_parser([command]), ["publish"]))
+"""
+
+
+@pytest.mark.parametrize("sig, status", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_held_back_while_a_command_finished_is_said_in_one_line(sig, status):
+    # the soak's hil trial stopped at 5.6 s: the signal came while the run published its
+    # outputs, the command finished, exit 130 and no line said why
+    r = subprocess.run([sys.executable, "-c", FINISHED_ANYWAY, sig], env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == status and r.stdout == "written\n", r.stdout + r.stderr
+    said = [ln for ln in r.stderr.splitlines() if ln.startswith("cosim")]
+    assert said == [f"cosim: publish stopped by {sig} as it finished; its work is complete and written"], r.stderr
+
+
 # -- 3: compare: workers die with their parent -------------------------------------------------------
 @pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_compare_stops_with_its_workers(system, tmp_path, sig, status):
