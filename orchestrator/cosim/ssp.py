@@ -376,8 +376,11 @@ class SSPArchive:
 
     def close(self) -> None:
         if self._tmp is not None:
-            shutil.rmtree(self._tmp, ignore_errors=True)
-            self._tmp = None
+            from . import signals
+
+            with signals.deferred():  # a signal waits until the folder is gone (the soak found one left)
+                shutil.rmtree(self._tmp, ignore_errors=True)
+                self._tmp = None
 
 
 _PARSER = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False)
