@@ -13,7 +13,7 @@ from fmus.models.dob import BinomialLowPass
 from fmus.models.friction import LuGreParams, phi1, phi2
 from fmus.models.identifier import FrictionIdentifier, IdentifierParams, smallest_eigenvalue, solve_spd
 from fmus.models.trajectory import Trajectory, TrajectoryParams
-from test_controller import ControllerInputs, largest_rise, lyapunov_run
+from test_controller import ControllerInputs, drift_run, largest_rise, lyapunov_run
 
 NOMINAL = LuGreParams()
 J = 0.246
@@ -228,28 +228,13 @@ def test_the_state_round_trips_in_the_composite_mode():
 
 @pytest.mark.soak
 def test_300_s_of_drift_keep_every_estimate_bounded():
-    # S3's lubrication change as a slow drift (T_c, T_s up 30 % with a 60 s time constant,
-    # sigma_2 doubled), the composite mode as shipped, 40000 counts/rev
-    from orchestrator.study.runner import run_closed_loop
-
-    overrides = {"plant.drift_amplitude": 0.3, "plant.drift_time_constant": 60.0, "plant.sigma_2_scale": 2.0}
-    result, stats = run_closed_loop("S1", "R1", "composite", stop_time=300.0, overrides=overrides)
-    assert stats.steps == 300000
-    for name in result.dtype.names:
-        assert np.all(np.isfinite(result[name])), name
+    # the drift of test_controller's ABFORO case, the composite mode as shipped
     cp = ControllerParams(mode=COMPOSITE)
-    for name, (lo, hi) in cp.bounds().items():
-        values = result[f"controller.{name}"]
-        assert values.min() >= lo and values.max() <= hi, name
+    result, early, late = drift_run("composite", cp)
     for name in ("alpha0_fit", "alpha3_fit", "alpha4_fit"):  # the fit stays within a factor 2 of nominal
         nominal = getattr(cp, f"{name[:6]}_nominal")
         values = result[f"controller.{name}"][result["time"] > 5.0]
         assert 0.5 * nominal < values.min() and values.max() < 2.0 * nominal, name
-    assert np.max(np.abs(result["controller.u"])) <= cp.u_max
-    t = result["time"]
-    e = result["plant.q_true"] - result["trajectory.q_d"]
-    early = np.sqrt(np.mean(e[(t > 20) & (t < 40)] ** 2))
-    late = np.sqrt(np.mean(e[t > 280] ** 2))
     assert late < 1.5 * early
     assert result["controller.composite_on"].max() == 1.0  # the drift engaged the composite term
 

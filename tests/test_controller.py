@@ -171,27 +171,32 @@ def test_nominal_ideal_sensing_converges_with_bounded_estimates():
     assert late < 0.01 * early
 
 
-@pytest.mark.soak
-def test_drift_300_s_keeps_everything_bounded():
-    # S3's lubrication change as a slow drift: T_c, T_s rise 30 % (60 s time constant),
-    # sigma_2 doubled; ABFORO with its reconstructed-error estimator, 40000 counts/rev
+def drift_run(mode: str, cp: ControllerParams):
+    """S3's lubrication change as a slow drift (T_c, T_s up 30 % with a 60 s time constant,
+    sigma_2 doubled), 300 s of R1 in ``mode``, 40000 counts/rev, checked: every value
+    finite, every estimate inside its range, the command within u_max. Returns the
+    result and the RMS tracking error over [20, 40] s and over [280, 300] s."""
     from orchestrator.study.runner import run_closed_loop
 
     overrides = {"plant.drift_amplitude": 0.3, "plant.drift_time_constant": 60.0, "plant.sigma_2_scale": 2.0}
-    result, stats = run_closed_loop("S1", "R1", "ABFORO", stop_time=300.0, overrides=overrides)
+    result, stats = run_closed_loop("S1", "R1", mode, stop_time=300.0, overrides=overrides)
     assert stats.steps == 300000
     for name in result.dtype.names:
         assert np.all(np.isfinite(result[name])), name
-    cp = ControllerParams()
     for name, (lo, hi) in cp.bounds().items():
         values = result[f"controller.{name}"]
         assert values.min() >= lo and values.max() <= hi, name
     assert np.max(np.abs(result["controller.u"])) <= cp.u_max
-    # the drift is followed: the late error stays near the early one
     t = result["time"]
     e = result["plant.q_true"] - result["trajectory.q_d"]
-    early = np.sqrt(np.mean(e[(t > 20) & (t < 40)] ** 2))
-    late = np.sqrt(np.mean(e[t > 280] ** 2))
+    return result, np.sqrt(np.mean(e[(t > 20) & (t < 40)] ** 2)), np.sqrt(np.mean(e[t > 280] ** 2))
+
+
+@pytest.mark.soak
+def test_drift_300_s_keeps_everything_bounded():
+    # ABFORO with its reconstructed-error estimator; the drift is followed: the late error
+    # stays near the early one
+    _, early, late = drift_run("ABFORO", ControllerParams())
     assert late < 2.0 * early
 
 
