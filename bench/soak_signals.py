@@ -10,8 +10,10 @@ command's wall time (start-up, checks, loading, stepping, fits, reports, builds)
 rules, each counted when broken:
 
 - exit status: 130 for SIGINT, 143 for SIGTERM (0 only when the command had finished
-  before the signal; the signal's own default, -2 or -15, only in the interpreter's
-  first milliseconds, before the entry point, and then with nothing written);
+  before the signal; before the entry point, in the interpreter's first milliseconds,
+  the interpreter's own ending, with nothing written: the signal's default, -2 or -15,
+  or a KeyboardInterrupt in Python's start-up, exit 1 or -2 with its traceback, which
+  is tallied apart as "before the entry point");
 - stderr: no traceback, no "Fatal", and one "cosim:" line saying why it stopped;
 - debris: nothing left in TMPDIR, no ``*.partial``, ``*.lock`` or staging folder;
 - outputs that lie: every meta.json describes exactly the files beside it (each member
@@ -182,19 +184,19 @@ def trial(name: str, argv, base: Path, work: Path, delay: float, sig: int) -> tu
     except subprocess.TimeoutExpired:
         p.kill()
         p.communicate()
-        return ["hang"], None
+        return ["hang"], None, False
     finally:
         if rig:
             rig.stop()
     latency = None if finished_first else time.monotonic() - t0
     problems = []
-    if p.returncode == -sig:  # before the entry point: the default action, nothing may exist
-        if err.strip() or [q for q in (work / "out").rglob("*") if q.is_file()
-                           and q.relative_to(work / "out").as_posix() not in before]:
+    early = before_entry(p.returncode, sig, err)
+    if early:  # before the entry point: the interpreter's own ending, nothing may exist
+        if [q for q in (work / "out").rglob("*") if q.is_file() and q.relative_to(work / "out").as_posix() not in before]:
             problems.append("killed early but left something")
     elif p.returncode != EXPECTED[sig] and not (finished_first and p.returncode == 0):
         problems.append(f"exit {p.returncode}")
-    if "Traceback" in err or "Fatal" in err:
+    if not early and ("Traceback" in err or "Fatal" in err):
         problems.append("traceback")
     said = [ln for ln in err.splitlines() if ln.startswith("cosim")]
     if p.returncode == EXPECTED[sig] and len([ln for ln in said if "stopped" in ln or "interrupted" in ln]) < 1:
@@ -203,7 +205,22 @@ def trial(name: str, argv, base: Path, work: Path, delay: float, sig: int) -> tu
     problems += [f"lie: {x}" for x in lies(work / "out", before)]
     if problems:
         problems.append(f"[after {delay:.2f} s: {err.strip().splitlines()[-1] if err.strip() else 'no message'}]")
-    return problems, latency
+    return problems, None if early else latency, early
+
+
+def before_entry(status: int, sig: int, err: str) -> bool:
+    """Whether the signal ended the interpreter before any code of ours ran: the signal's
+    default action (-2, -15, nothing said), or Python's own ending of a KeyboardInterrupt
+    in its start-up (its ``site``, the ``.pth`` files, runpy finding the module: exit 1 or
+    -2 with a traceback in which no frame of ours but ``python -m``'s
+    orchestrator/__main__.py appears)."""
+    if status == -sig and not err.strip():
+        return True
+    lines = err.strip().splitlines()
+    if status not in (1, -sig) or not lines or lines[-1] != "KeyboardInterrupt":
+        return False
+    ours = [ln for ln in lines if ln.lstrip().startswith("File ") and str(ROOT) in ln]
+    return all(ln.rstrip().endswith("orchestrator/__main__.py\", line 2, in <module>") for ln in ours)
 
 
 def main() -> int:
@@ -230,9 +247,10 @@ def main() -> int:
             sig = rng.choice([signal.SIGINT, signal.SIGTERM])
             delay = rng.uniform(0.05, 0.9 * walls[name])
             work = Path(d) / f"t{k}"
-            problems, latency = trial(name, table[name], Path(d) / "base" / name, work, delay, sig)
+            problems, latency, early = trial(name, table[name], Path(d) / "base" / name, work, delay, sig)
             shutil.rmtree(work, ignore_errors=True)
             tally[f"{name} {signal.Signals(sig).name}"] += 1
+            tally["before the entry point"] += early
             if latency is not None:
                 latencies[name].append(latency)
             for p in problems:

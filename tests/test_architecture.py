@@ -65,6 +65,25 @@ def test_the_front_door_starts_without_the_optimizers():
     assert r.stdout.split() == ["True", "False"]
 
 
+@pytest.mark.parametrize("sig, status", [("SIGINT", 130), ("SIGTERM", 143)])
+@pytest.mark.parametrize("during", ["orchestrator.cosim", "orchestrator.cli"])
+def test_a_signal_while_the_entry_point_imports_is_one_line_and_its_status(during, sig, status):
+    # the signal is sent from inside the import of the policy (orchestrator.cosim) or of
+    # the command line (orchestrator.cli), so that it arrives there and nowhere else: the
+    # entry point's first handler, then the policy's EXIT phase, end it with one line
+    code = ("import builtins, os, signal\n"
+            "real = builtins.__import__\n"
+            "def spy(name, *args, **kw):\n"
+            f"    if name == {during!r}:\n"
+            f"        os.kill(os.getpid(), signal.{sig})\n"
+            "    return real(name, *args, **kw)\n"
+            "builtins.__import__ = spy\n"
+            "import orchestrator._entry\n"
+            "print('not stopped')\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert (r.returncode, r.stdout, r.stderr) == (status, "", f"cosim: stopped by {sig} before anything started\n")
+
+
 def test_no_import_cycles_and_no_long_functions():
     tool = ROOT.parent / "shared" / "tools" / "structure.py"
     if not tool.exists():
