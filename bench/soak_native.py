@@ -1,14 +1,15 @@
 """The exit soak: a plain C host (tests/fmi_host.c) that frees, unloads and returns from
 main, run many times against our library and pythonfmu's, FMI 2.0 and 3.0.
 
-    python bench/soak_native.py [--runs 100] [--theirs-runs 20]
+    python bench/soak_native.py [--runs 100] [--theirs-runs 20]   (--theirs-runs 0: ours only)
 
 Per configuration (1, 2 or 3 FMUs, instances freed, with or without dlclose, leaving by
 return from main; and 3 FMUs leaving by exit()) it counts the runs that did not exit 0,
 and then runs the load-instantiate-free-unload cycle 20 times in one process. The suite runs each of our
 configurations twice (tests/test_native.py; COSIM_NATIVE_RUNS=100 for the full count).
 pythonfmu's library needs libpython preloaded and numpy on PYTHONPATH in a C host; ours
-is told the Python to run (COSIM_FMU_PYTHON).
+is told the Python to run (COSIM_FMU_PYTHON). Exit status 1 when any run with our
+library did not exit 0 (CI runs `--runs 100 --theirs-runs 0` once, .ci/run).
 """
 from __future__ import annotations
 
@@ -88,7 +89,7 @@ def main(argv=None) -> int:
         host = Path(d) / "fmi_host"
         subprocess.run([cc, "-O1", "-o", str(host), str(ROOT / "tests" / "fmi_host.c"), "-ldl"], check=True)
         for version in (2, 3):
-            for theirs in (False, True):
+            for theirs in (False, True) if args.theirs_runs else (False,):
                 name = f"{'pythonfmu' if theirs else 'ours'} FMI {version}"
                 folders = build(Path(d) / name.replace(" ", "_"), version, theirs)
                 results[name] = soak(host, version, folders, theirs, args.theirs_runs if theirs else args.runs)
@@ -96,7 +97,11 @@ def main(argv=None) -> int:
                 sys.stdout.flush()
     results["load_average_after"] = os.getloadavg()
     print(json.dumps({k: results[k] for k in ("load_average_before", "load_average_after")}))
-    return 0
+    # ours must never fail (pythonfmu's library is measured, not judged: it aborts hosts)
+    failed = [f"{name}: {config}" for name in ("ours FMI 2", "ours FMI 3") for config, row in results[name].items()
+              if row.get("not 0", 0) or row.get("exit code", 0)]
+    print(f"soak: {'every run of our library exited 0' if not failed else 'FAILED: ' + '; '.join(failed)}")
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
