@@ -5,10 +5,11 @@ pytest-xdist (one worker per file) spreads its 52 runs over both cores; each fil
 for the runs it checks and this module runs each one once in its process.
 """
 import functools
+import math
 
 import numpy as np
 
-from orchestrator.study.experiment import metrics
+from orchestrator.study.experiment import metrics, window_for
 from orchestrator.study.runner import run_closed_loop
 
 SCENARIOS = ("S1", "S2", "S3", "S4")
@@ -30,8 +31,15 @@ def _run(reference: str, scenario: str, mode: str, seed: int, plant: tuple = ())
     r = run_closed_loop(scenario, reference, mode, overrides=overrides)[0]
     ctrl = by_component(run_values(scenario, reference, mode, overrides))["controller"]
     late = r["time"] > 35
+    m = metrics(r)
+    lo, hi = window_for(float(r["time"][-1]))
+    window = (r["time"] >= lo) & (r["time"] <= hi)
     return {
-        "rms": metrics(r).rms_error,
+        "rms": m.rms_error,
+        # what bench/estimator_reference.py records of a run (tests/data/estimator_reference.json)
+        "reference_metrics": {**m.as_dict(),
+                              **{f"rms_{name}": math.sqrt(float(np.mean(r[f"estimator.{name}"][window] ** 2)))
+                                 for name in ("T_d_hat", "innovation")}},
         "bounds": ControllerParams.from_flat(ctrl).bounds(),
         "range": {name: (float(np.min(r[f"controller.{name}"])), float(np.max(r[f"controller.{name}"])))
                   for name in ("alpha0_hat", "alpha3_hat", "alpha4_hat", "E_hat")},

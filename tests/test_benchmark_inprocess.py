@@ -7,6 +7,10 @@ The oracle is the ABFORO law told the plant's true friction model and its mean T
 the coming step (the README says why that, and not the former state feed-forward, is the
 floor). The measured values in the comments are for estimator seed 0.
 """
+import json
+import pathlib
+
+import numpy as np
 import pytest
 
 from benchmark_runs import SCENARIOS, check_estimates_stay_inside_their_ranges, check_oracle_is_the_floor, run
@@ -73,3 +77,15 @@ def test_oracle_is_the_floor(table, scenario):
 def test_estimates_stay_inside_their_ranges(table):
     # the composite mode's runs too (its fit and its term move the same estimates)
     check_estimates_stay_inside_their_ranges([*table, *[("R1", s, "composite") for s in SCENARIOS]])
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_abforo_runs_give_the_numbers_the_estimator_gave_before_it_was_made_faster(table, scenario):
+    # tests/data/estimator_reference.json (bench/estimator_reference.py): the same 40 s runs
+    # as computed before the estimator's speed-up; to 1e-12 as tests/test_estimator_reference.py
+    path = pathlib.Path(__file__).parent / "data" / "estimator_reference.json"
+    ref = json.loads(path.read_text())["closed loop"][f"R1 {scenario} ABFORO"]
+    got = run("R1", scenario, "ABFORO")["reference_metrics"]
+    assert got.keys() == ref.keys()
+    for name, value in ref.items():
+        np.testing.assert_allclose(got[name], value, rtol=1e-12, atol=1e-15, err_msg=name)

@@ -88,3 +88,18 @@ def test_a_state_of_another_size_is_refused():
         cut(bad)  # a ragged covariance; a parameter missing
         with pytest.raises(StateError, match="this one has 3 and 3 x 3"):
             rls.load_state(bad)
+
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e-3])  # 1e-3: regressors too weak, the wind-up clamp acts
+def test_the_written_out_update_for_three_regressors_is_the_loops_bit_for_bit(scale):
+    rng = np.random.default_rng(5)
+    a, b = ForgettingRls(3, 0.99, 10.0, 20.0), ForgettingRls(3, 0.99, 10.0, 20.0)
+    clamped = 0
+    for _ in range(2000):
+        phi, d = rng.standard_normal(3) * scale, float(rng.standard_normal())
+        assert a.update(phi, d) == b._update_loops(phi.tolist(), d)
+        clamped += abs(np.trace(a.P) - 3 * 20.0) < 1e-9
+    assert a.state() == b.state()
+    assert (clamped > 1000) == (scale < 1.0)
+    assert b.state()["theta"] != ForgettingRls(3, 0.99, 10.0).state()["theta"]

@@ -63,6 +63,8 @@ from .params import Params, param
 
 __all__ = ["DekfParams", "DecoupledEKF"]
 
+_matmul, _mul, _sub, _add = np.matmul, np.multiply, np.subtract, np.add
+
 
 @dataclasses.dataclass(frozen=True)
 class DekfParams(Params):
@@ -173,20 +175,24 @@ class DecoupledEKF:
         """
         if not math.isfinite(innovation):
             raise InputError(f"DEKF innovation = {innovation} is not finite; check the target signal")
-        np.take(self._C_ext, self._gather, out=self._C_pad_flat)  # C_k per group, zero-padded
-        np.matmul(self._K, self._C_pad_col, out=self._U_col)  # u_k = K_k C_k^T
-        a = float(np.vdot(self._C_pad, self._U))  # sum_k C_k K_k C_k^T
+        # (numpy's ufuncs and ndarray methods with the output as a positional argument: the
+        # update is ten calls on arrays of at most 11 x 10 x 10, and each call's overhead,
+        # not the arithmetic, is its cost)
+        self._C_ext.take(self._gather, None, self._C_pad_flat)  # C_k per group, zero-padded
+        _matmul(self._K, self._C_pad_col, self._U_col)  # u_k = K_k C_k^T
+        a = float(self._C_pad_flat.dot(self._U_flat))  # sum_k C_k K_k C_k^T
         gamma = 1.0 / (a + self.r)  # Gamma = [sum_k C_k K_k C_k^T + R]^-1       (19)
         # G_k = u_k Gamma (20); w_k = w_k + G_k phi (22)
-        np.take(self._U_flat, self._scatter, out=self._dw)
-        self._dw *= gamma * innovation
-        w += self._dw
-        np.multiply(self._U, math.sqrt(gamma), out=self._V)  # v_k = sqrt(Gamma) u_k
-        np.multiply(self._V_col, self._V_row, out=self._VV)  # G_k C_k K_k = v_k v_k^T (exactly symmetric)
+        dw, VV = self._dw, self._VV
+        self._U_flat.take(self._scatter, None, dw)
+        _mul(dw, gamma * innovation, dw)
+        _add(w, dw, w)
+        _mul(self._U, math.sqrt(gamma), self._V)  # v_k = sqrt(Gamma) u_k
+        _mul(self._V_col, self._V_row, VV)  # G_k C_k K_k = v_k v_k^T (exactly symmetric)
         if self.q != self._q_of_Q:
             self._set_Q()
-        np.subtract(self._Q, self._VV, out=self._VV)  # Q_k - G_k C_k K_k
-        self._K += self._VV  # K_k = K_k - G_k C_k K_k + Q_k                        (23)
+        _sub(self._Q, VV, VV)  # Q_k - G_k C_k K_k
+        _add(self._K, VV, self._K)  # K_k = K_k - G_k C_k K_k + Q_k                 (23)
         self.n_updates += 1
         p = self.params
         if self.r > p.R:

@@ -79,9 +79,9 @@ class BinomialLowPass:
         """Advance over one sample with input w held (zero-order hold)."""
         if T is not None and T != self.T:
             self._set_sample_time(T)
-        np.matmul(self.Phi, self.x, out=self._Phi_x)
-        np.multiply(self._Gamma_col, w, out=self._Gamma_w)
-        np.add(self._Phi_x, self._Gamma_w, out=self.x)  # x+ = Phi x + Gamma w
+        self.Phi.dot(self.x, self._Phi_x)  # (ndarray.dot and positional outputs: the cheapest calls)
+        np.multiply(self._Gamma_col, w, self._Gamma_w)
+        np.add(self._Phi_x, self._Gamma_w, self.x)  # x+ = Phi x + Gamma w
 
     @property
     def output(self) -> np.ndarray:

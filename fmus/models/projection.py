@@ -68,6 +68,10 @@ class ForgettingRls:
         phi = phi.tolist() if isinstance(phi, np.ndarray) else [float(x) for x in phi]
         if len(phi) != self.n:
             raise InputError(f"RLS regressor has {len(phi)} values; this fit has {self.n}")
+        return self._update3(phi, d) if self.n == 3 else self._update_loops(phi, d)
+
+    def _update_loops(self, phi: list, d: float) -> float:
+        """:meth:`update` for any m, after its checks."""
         lam, P, theta, m = self.forgetting, self._P, self._theta, self.n
         e = d                                                       # e(n) = d(n) - theta^T phi(n)
         for t, x in zip(theta, phi):
@@ -89,6 +93,31 @@ class ForgettingRls:
             tr += P[i][i]
         if tr > m * self.p_max:                                     # no covariance wind-up
             c = m * self.p_max / tr
+            P = [[p * c for p in row] for row in P]
+        self._P = P
+        return e
+
+    def _update3(self, phi: list, d: float) -> float:
+        """:meth:`update` written out for m = 3 (the estimator's three friction regressors):
+        the same operations in the same order, so the same bits (tests/test_projection.py
+        holds it to the loops), at a third of the time of the loops."""
+        lam = self.forgetting
+        f0, f1, f2 = phi
+        t0, t1, t2 = self._theta
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self._P
+        e = d - t0 * f0 - t1 * f1 - t2 * f2
+        y0 = 0.0 + a00 * f0 + a01 * f1 + a02 * f2
+        y1 = 0.0 + a10 * f0 + a11 * f1 + a12 * f2
+        y2 = 0.0 + a20 * f0 + a21 * f1 + a22 * f2
+        denom = lam + f0 * y0 + f1 * y1 + f2 * y2
+        k0, k1, k2 = y0 / denom, y1 / denom, y2 / denom
+        self._theta = [t0 + k0 * e, t1 + k1 * e, t2 + k2 * e]
+        P = [[(a00 - k0 * y0) / lam, (a01 - k0 * y1) / lam, (a02 - k0 * y2) / lam],
+             [(a10 - k1 * y0) / lam, (a11 - k1 * y1) / lam, (a12 - k1 * y2) / lam],
+             [(a20 - k2 * y0) / lam, (a21 - k2 * y1) / lam, (a22 - k2 * y2) / lam]]
+        tr = 0.0 + P[0][0] + P[1][1] + P[2][2]
+        if tr > 3 * self.p_max:                                     # no covariance wind-up
+            c = 3 * self.p_max / tr
             P = [[p * c for p in row] for row in P]
         self._P = P
         return e

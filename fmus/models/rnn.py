@@ -65,6 +65,11 @@ from .errors import InputError, ModelError, ParameterError, StateError
 
 __all__ = ["RecurrentMLP", "RnnStream"]
 
+# the hot path calls these and ndarray.dot with the output as a positional argument: at
+# these sizes a numpy call costs 0.4-0.8 us, and np.dot's dispatch and a keyword ``out``
+# are a third of that (bench/bench_estimator.py)
+_tanh, _mul, _sub, _add = np.tanh, np.multiply, np.subtract, np.add
+
 
 class RecurrentMLP:
     """Sizes, weight layout and reference math of the recurrent network.
@@ -162,10 +167,19 @@ class RnnStream:
     ``w`` must update it in place (``w += ...``, ``w[:] = ...``), never rebind it.
     Stepping allocates no arrays: every intermediate lives in a buffer made here.
 
+    Two input buffers take turns (numpy's cost per call, not arithmetic, is most of a
+    step at these sizes, so the hot path is written in as few calls as the formulas
+    allow): each holds z = [x; h1; 1], and since [h1(n); 1] is the tail of such a
+    buffer, a step writes x(n) into the head of the buffer that holds h1(n-1), writes
+    h1(n) = tanh(W1 z(n)) into the tail of the other one, and layer 2 reads that tail
+    as [h1(n); 1]. Nothing is copied, and the state changes only when the two buffers
+    trade places, so a :meth:`preview` is a step that does not trade.
+
     Attributes
     ----------
     h1 : ndarray, shape (n1,)
-        Hidden-1 outputs of the last step (h1(n-1) for the next one); state.
+        Hidden-1 outputs of the last step (h1(n-1) for the next one); state (a view
+        that moves between the two buffers: read it, do not keep it).
     P : ndarray, shape (n1, N1) or None
         dh1/dW1 of the last step; state (training streams only).
     """
@@ -183,20 +197,16 @@ class RnnStream:
         self._W1_rec = self._W1[:, ni:ni + n1]  # weights from h1(n-1)
         self._W2_h = self._W2[:, :n1]  # weights from h1(n), no bias
         self._w3_h = self._w3[:n2]  # weights from h2(n), no bias
-        # z = [x; h1(n-1); 1]; hb = [h1(n); 1] holds the state h1; bb = [h2(n); 1]
-        self._z = np.zeros(nz)
-        self._z[-1] = 1.0
-        self._x = self._z[:ni]
-        self._z_h = self._z[ni:ni + n1]
-        self._hb = np.zeros(n1 + 1)
-        self._hb[-1] = 1.0
-        self.h1 = self._hb[:n1]
-        self._bb = np.zeros(n2 + 1)
+        # the two buffers z = [x; h1; 1]; per buffer: (z, x part, h1 part, [h1; 1])
+        zs = np.zeros((2, nz))
+        zs[:, -1] = 1.0
+        self._bufs = [(z, z[:ni], z[ni:ni + n1], z[ni:]) for z in zs]
+        self._k = 0  # the buffer that holds h1(n-1) in its tail (and z(n-1) in full)
+        self._bb = np.zeros(n2 + 1)  # [h2(n); 1]
         self._bb[-1] = 1.0
         self._h2 = self._bb[:n2]
         self._C = None  # the output buffer of step_with_gradient, and views into it
-        self._h1_saved, self._h1_next = np.zeros(n1), np.zeros(n1)  # for preview()
-        self._preview: tuple | None = None  # (inputs, y) of the last preview
+        self._preview: tuple | None = None  # (inputs, y) of the last preview, its h1 in the other buffer
         self.sensitivities = bool(sensitivities)
         if self.sensitivities:
             self.P = np.zeros((n1, net.n_w1))
@@ -211,6 +221,10 @@ class RnnStream:
             self._g = np.zeros(n1)
         else:
             self.P = None
+
+    @property
+    def h1(self) -> np.ndarray:
+        return self._bufs[self._k][2]
 
     def reset(self) -> None:
         """Hidden state (and sensitivities) to zero, as at the start."""
@@ -227,10 +241,7 @@ class RnnStream:
         key = tuple(x)
         if self._preview is not None and self._preview[0] == key:
             return self._preview[1]
-        self._h1_saved[:] = self.h1
         y = self._forward(key)
-        self._h1_next[:] = self.h1
-        self.h1[:] = self._h1_saved
         self._preview = (key, y)
         return y
 
@@ -238,23 +249,27 @@ class RnnStream:
         self._preview = None
 
     def _forward(self, x: Sequence[float]) -> float:
+        """y(n) from x(n) and the state h1(n-1); h1(n) goes to the other buffer's tail and
+        x(n) to the head of this one (outside the state: the state moves in :meth:`step`)."""
         try:
             n = len(x)
         except TypeError:
             n = None
         if n != self._ni:
             raise InputError(f"network input x = {x!r} has {n} entries; this network takes n_inputs = {self._ni}")
-        self._x[:] = x  # x(n)
-        if not math.isfinite(np.dot(self._x, self._x)):  # before any state changes
+        z, x_in, _, _ = self._bufs[self._k]
+        _, _, h1, hb = self._bufs[1 - self._k]
+        x_in[:] = x  # z(n) = [x(n); h1(n-1); 1]
+        if not math.isfinite(x_in.dot(x_in)):
             raise InputError(
-                f"network input x = {self._x.tolist()} has NaN or inf (or entries beyond 1e150); "
+                f"network input x = {x_in.tolist()} has NaN or inf (or entries beyond 1e150); "
                 "inputs must be finite and scaled to O(1)")
-        self._z_h[:] = self.h1  # h1(n-1)
-        np.dot(self._W1, self._z, out=self.h1)  # a1 = W1 z
-        np.tanh(self.h1, out=self.h1)  # h1(n) = tanh(a1)
-        np.dot(self._W2, self._hb, out=self._h2)  # a2 = W2 [h1; 1]
-        np.tanh(self._h2, out=self._h2)  # h2(n) = tanh(a2)
-        return self._s * float(np.dot(self._w3, self._bb))  # y = s_out w3 . [h2; 1]
+        h2 = self._h2
+        self._W1.dot(z, h1)  # a1 = W1 z
+        _tanh(h1, h1)  # h1(n) = tanh(a1)
+        self._W2.dot(hb, h2)  # a2 = W2 [h1; 1]
+        _tanh(h2, h2)  # h2(n) = tanh(a2)
+        return self._s * float(self._w3.dot(self._bb))  # y = s_out w3 . [h2; 1]
 
     def step(self, x: Sequence[float]) -> float:
         """Advance one sample with inputs ``x``; returns the output y (N.m).
@@ -264,9 +279,10 @@ class RnnStream:
         """
         preview, self._preview = self._preview, None
         if preview is not None and not self.sensitivities and preview[0] == tuple(x):
-            self.h1[:] = self._h1_next  # computed by preview(x)
+            self._k = 1 - self._k  # h1(n), computed by preview(x), becomes the state
             return preview[1]
         y = self._forward(x)
+        self._k = 1 - self._k
         if self.sensitivities:
             self._advance_sensitivity()
         return y
@@ -277,6 +293,7 @@ class RnnStream:
             raise ModelError("this stream was made without sensitivities; it cannot give dy/dw")
         self._preview = None
         y = self._forward(x)
+        self._k = 1 - self._k
         self._advance_sensitivity()
         self.gradient(C)
         return y
@@ -289,15 +306,15 @@ class RnnStream:
             raise ModelError("this stream was made without sensitivities; it cannot give dy/dw")
         if C is not self._C:  # views into C, made once per output buffer
             self._bind_gradient(C)
-        d2 = self._d2
-        np.multiply(self._h2, self._h2, out=d2)
-        np.subtract(1.0, d2, out=d2)  # 1 - h2^2
-        np.multiply(d2, self._w3_h, out=d2)
-        d2 *= self._s  # d2 = dy/da2 = s_out w3 (1 - h2^2)
-        np.dot(d2, self._W2_h, out=self._g)  # g = dy/dh1 = W2_h^T d2
-        np.dot(self._g, self.P, out=self._C1)  # dy/dW1 = g^T P
-        np.multiply(self._d2_col, self._hb, out=self._C2)  # dy/dW2 = d2 [h1; 1]^T
-        np.multiply(self._bb, self._s, out=self._C3)  # dy/dw3 = s_out [h2; 1]
+        d2, h2 = self._d2, self._h2
+        _mul(h2, h2, d2)
+        _sub(1.0, d2, d2)  # 1 - h2^2
+        _mul(d2, self._w3_h, d2)
+        _mul(d2, self._s, d2)  # d2 = dy/da2 = s_out w3 (1 - h2^2)
+        d2.dot(self._W2_h, self._g)  # g = dy/dh1 = W2_h^T d2
+        self._g.dot(self.P, self._C1)  # dy/dW1 = g^T P
+        _mul(self._d2_col, self._bufs[self._k][3], self._C2)  # dy/dW2 = d2 [h1; 1]^T
+        _mul(self._bb, self._s, self._C3)  # dy/dw3 = s_out [h2; 1]
 
     def _bind_gradient(self, C: np.ndarray) -> None:
         net = self.net
@@ -310,12 +327,13 @@ class RnnStream:
         self._C3 = C[net.slice_w3]
 
     def _advance_sensitivity(self) -> None:
-        # P(n) = diag(1 - h1(n)^2) [E(z(n)) + W1_rec P(n-1)]
-        np.dot(self._W1_rec, self.P, out=self._M)  # M = W1_rec P(n-1)
-        np.add(self._M_diag, self._z, out=self._M_diag)  # M += E(z)
-        np.multiply(self.h1, self.h1, out=self._d1)
-        np.subtract(1.0, self._d1, out=self._d1)  # 1 - h1^2
-        np.multiply(self._M, self._d1_col, out=self.P)  # P(n) = diag(1 - h1^2) M
+        # P(n) = diag(1 - h1(n)^2) [E(z(n)) + W1_rec P(n-1)], after the buffers traded places
+        M, d1, h1 = self._M, self._d1, self._bufs[self._k][2]
+        self._W1_rec.dot(self.P, M)  # M = W1_rec P(n-1)
+        _add(self._M_diag, self._bufs[1 - self._k][0], self._M_diag)  # M += E(z(n))
+        _mul(h1, h1, d1)
+        _sub(1.0, d1, d1)  # 1 - h1^2
+        _mul(M, self._d1_col, self.P)  # P(n) = diag(1 - h1^2) M
 
     # -- state ------------------------------------------------------------------
     def state(self) -> dict:
