@@ -152,6 +152,47 @@ def test_a_signal_held_back_while_a_command_finished_is_said_in_one_line(sig, st
     assert said == [f"cosim: publish stopped by {sig} as it finished; its work is complete and written"], r.stderr
 
 
+TEMP_FOLDER = """
+import os, signal, sys, tempfile
+from pathlib import Path
+from orchestrator.cosim import signals
+from orchestrator.cosim.fmu import FMUComponent
+from orchestrator.cosim.ssp import SSPArchive
+
+real = tempfile.mkdtemp
+def mkdtemp(*args, **kw):  # the signal arrives just as the folder exists, before its name is kept
+    folder = real(*args, **kw)
+    os.kill(os.getpid(), signal.SIGTERM)
+    return folder
+tempfile.mkdtemp = mkdtemp
+signals.install()
+signals.set_mode(signals.RAISE)
+try:
+    if sys.argv[1] == "fmu":
+        FMUComponent("plant", sys.argv[2])
+    else:
+        with SSPArchive(sys.argv[2]):
+            pass
+    print("not stopped")
+except signals.Stopped:
+    print("stopped")
+print(sorted(os.listdir(tempfile.gettempdir())))
+"""
+
+
+@pytest.mark.parametrize("what", ["fmu", "ssp"])
+def test_a_signal_as_a_temporary_folder_is_made_leaves_none(system, tmp_path, what):
+    # the soak: a compare worker stopped while it opened an FMU left fmu_Trajectory_...,
+    # a hil run stopped while it loaded its system left cosim_ssp_...: the signal came
+    # between the folder's creation and the line that keeps its name for the clean-up
+    path = ROOT / "fmus" / "dist" / "Trajectory.fmu" if what == "fmu" else system
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    r = subprocess.run([sys.executable, "-c", TEMP_FOLDER, what, str(path)], cwd=ROOT, capture_output=True,
+                       text=True, timeout=60, env=dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp)))
+    assert r.stdout.splitlines() == ["stopped", "[]"], r.stdout + r.stderr
+
+
 # -- 3: compare: workers die with their parent -------------------------------------------------------
 @pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_compare_stops_with_its_workers(system, tmp_path, sig, status):

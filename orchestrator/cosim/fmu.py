@@ -175,8 +175,9 @@ class FMUComponent(Component):
         self._types = {v.name: GENERIC_TYPES.get(v.type, v.type) for v in exchanged}
         _protect_fmpy()
         try:
-            self._dir = Path(tempfile.mkdtemp(prefix=f"fmu_{self.model_identifier}_"))
-            signals.protect(self._dir)  # no exception from a signal inside this FMU's own Python code
+            with signals.deferred():  # the folder and its name together: a signal waits until close() can find it
+                self._dir = Path(tempfile.mkdtemp(prefix=f"fmu_{self.model_identifier}_"))
+                signals.protect(self._dir)  # no exception from a signal inside this FMU's own Python code
             self._open(md)
         except BaseException:
             self.close()
@@ -425,8 +426,9 @@ class FMUComponent(Component):
         finally:
             self._instantiated = self._initialized = False
             if self._dir is not None:
-                shutil.rmtree(self._dir, ignore_errors=True)
-                self._dir = None
+                with signals.deferred():  # a signal waits until the extracted FMU is gone (the soak found one left)
+                    shutil.rmtree(self._dir, ignore_errors=True)
+                    self._dir = None
 
     def __enter__(self) -> "FMUComponent":
         return self
@@ -437,8 +439,8 @@ class FMUComponent(Component):
     def __del__(self) -> None:  # a last resort; call close()
         try:
             self.close()
-        except Exception:
-            pass
+        except BaseException:  # noqa: BLE001 - nothing may leave a finalizer (a signal's Stopped neither:
+            pass  # it is recorded, and the front door says it and exits with its status)
 
 
 # -- FMI 3.0 ------------------------------------------------------------------------------

@@ -357,7 +357,8 @@ class OutputFolder(_Set):
             yield temp, self.target / temp.relative_to(self.staging)
 
     def _cleanup(self) -> None:
-        shutil.rmtree(self.staging, ignore_errors=True)
+        with signals.deferred():  # a signal waits until the staging folder is gone
+            shutil.rmtree(self.staging, ignore_errors=True)
         if self._created and not self.published:
             try:
                 self.target.rmdir()  # made for this set and still empty

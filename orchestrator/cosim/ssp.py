@@ -351,8 +351,11 @@ class SSPArchive:
         files.close()
         if not archive:
             return parse_ssd(SystemFiles(files.where, folder=files.folder), ssd)
-        self._tmp = tempfile.mkdtemp(prefix="cosim_ssp_")
+        from . import signals
+
         try:
+            with signals.deferred():  # the folder and its name together: a signal waits until close() can find it
+                self._tmp = tempfile.mkdtemp(prefix="cosim_ssp_")
             with zipfile.ZipFile(p) as z:
                 z.extractall(self._tmp)
             if not (Path(self._tmp) / ssd).exists():
