@@ -169,7 +169,7 @@ def debris(work: Path) -> list[str]:
     return left
 
 
-def trial(name: str, argv, base: Path, work: Path, delay: float, sig: int) -> tuple[list[str], float | None]:
+def trial(name: str, argv, base: Path, work: Path, delay: float, sig: int) -> tuple[list[str], float | None, bool]:
     shutil.copytree(base / "out", work / "out")
     shutil.copytree(base / "in", work / "in")
     (work / "tmp").mkdir()
@@ -179,6 +179,8 @@ def trial(name: str, argv, base: Path, work: Path, delay: float, sig: int) -> tu
     finished_first = p.poll() is not None
     t0 = time.monotonic()
     p.send_signal(sig)
+    # send_signal looks first and sends nothing to a process that has exited since poll()
+    finished_first = finished_first or p.returncode is not None
     try:
         _, err = p.communicate(timeout=120)
     except subprocess.TimeoutExpired:

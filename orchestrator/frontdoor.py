@@ -151,7 +151,8 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
         if line:
             print(line, file=sys.stderr)
         return status
-    if signals.requested():  # a signal came and the command finished anyway: say so, in the status and a line
+    if signals.requested() and not status:  # a signal came and the command finished anyway: say so, in the
+        # status and a line (a command that returned 130 / 143 was stopped by it and said so itself)
         print(f"cosim: {name} stopped by {signal.Signals(signals.requested()).name} as it finished; "
               "its work is complete and written", file=sys.stderr)
         return signals.EXIT_STATUS.get(signals.requested(), 130)

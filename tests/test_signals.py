@@ -135,9 +135,16 @@ def publish(args, checked):  # a command whose last step (publishing) holds a si
     print("written", flush=True)
     return 0
 
+def stepped(args, checked):  # a command whose run was stopped by the signal and says so itself
+    with signals.deferred(reraise=False):
+        os.kill(os.getpid(), getattr(signal, sys.argv[1]))
+    print("cosim: interrupted at t = 1 s; results written so far are kept", file=sys.stderr)
+    return signals.EXIT_STATUS[signals.requested()]
+
 signals.install()
-command = Command("publish", "a test command", lambda p: None, publish)
-sys.exit(run(build_parser([command]), ["publish"]))
+commands = [Command("publish", "a test command", lambda p: None, publish),
+            Command("stepped", "another", lambda p: None, stepped)]
+sys.exit(run(build_parser(commands), [sys.argv[2]]))
 """
 
 
@@ -145,11 +152,21 @@ sys.exit(run(build_parser([command]), ["publish"]))
 def test_a_signal_held_back_while_a_command_finished_is_said_in_one_line(sig, status):
     # the soak's hil trial stopped at 5.6 s: the signal came while the run published its
     # outputs, the command finished, exit 130 and no line said why
-    r = subprocess.run([sys.executable, "-c", FINISHED_ANYWAY, sig], env=dict(os.environ, PYTHONPATH=str(ROOT)),
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-c", FINISHED_ANYWAY, sig, "publish"],
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == status and r.stdout == "written\n", r.stdout + r.stderr
     said = [ln for ln in r.stderr.splitlines() if ln.startswith("cosim")]
     assert said == [f"cosim: publish stopped by {sig} as it finished; its work is complete and written"], r.stderr
+
+
+@pytest.mark.parametrize("sig, status", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_command_that_reported_its_stop_is_not_said_to_have_finished(sig, status):
+    # hil stopped while stepping said "interrupted at t = 3.75 s", then the front door added
+    # "stopped by SIGTERM as it finished; its work is complete": the second line was false
+    r = subprocess.run([sys.executable, "-c", FINISHED_ANYWAY, sig, "stepped"],
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == status, r.stdout + r.stderr
+    assert r.stderr == "cosim: interrupted at t = 1 s; results written so far are kept\n"
 
 
 TEMP_FOLDER = """
