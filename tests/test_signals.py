@@ -169,6 +169,36 @@ def test_a_command_that_reported_its_stop_is_not_said_to_have_finished(sig, stat
     assert r.stderr == "cosim: interrupted at t = 1 s; results written so far are kept\n"
 
 
+IN_A_FINALIZER = """
+import os, signal, sys, time
+from orchestrator.cosim import signals
+
+class Finalized:
+    def __del__(self):  # where an exception cannot leave: it would be "ignored" and the signal lost
+        os.kill(os.getpid(), getattr(signal, sys.argv[1]))
+        sum(range(10000))  # the handler runs here, inside the finalizer
+
+signals.install()
+signals.set_mode(signals.RAISE)
+try:
+    Finalized()
+    for _ in range(500):
+        time.sleep(0.001)
+    print("not stopped")
+except signals.Stopped as exc:
+    print("stopped", exc.exit_status)
+"""
+
+
+@pytest.mark.parametrize("sig, status", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_that_lands_in_a_finalizer_still_stops_the_command(sig, status):
+    # the soak: compare's signal landed in a weakref callback the collector ran
+    # (WeakSet._remove): "Exception ignored", the command went on to its end
+    r = subprocess.run([sys.executable, "-c", IN_A_FINALIZER, sig], env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert (r.stdout, r.stderr) == (f"stopped {status}\n", "")
+
+
 TEMP_FOLDER = """
 import os, signal, sys, tempfile
 from pathlib import Path

@@ -36,6 +36,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
 import threading
 import time
 
@@ -115,6 +116,21 @@ def _on_alarm(signum, frame) -> None:
     _raise_now(frame)
 
 
+def _unraisable(info) -> None:
+    """sys.unraisablehook: a Stopped raised where an exception cannot leave (a finalizer,
+    a weakref callback the collector ran: the soak found a compare whose signal landed in
+    WeakSet._remove, printed as "Exception ignored" and lost) is raised again as soon as
+    the code is back in an ordinary frame, looked for every millisecond."""
+    if isinstance(info.exc_value, Stopped):
+        _state["raised"] = False
+        signal.setitimer(signal.ITIMER_REAL, RETRY_S)
+        return
+    _previous_unraisable(info)
+
+
+_previous_unraisable = sys.unraisablehook
+
+
 def install() -> None:
     """Take SIGINT and SIGTERM from now on, in the EXIT phase (main thread only; the
     command line calls it before anything else is imported)."""
@@ -122,6 +138,7 @@ def install() -> None:
         for sig in SIGNALS:
             signal.signal(sig, _handler)
         signal.signal(signal.SIGALRM, _on_alarm)
+        sys.unraisablehook = _unraisable
         _state["installed"] = True
         _state["mode"] = EXIT
 
