@@ -227,6 +227,42 @@ print(sorted(os.listdir(tempfile.gettempdir())))
 """
 
 
+CLOSING = """
+import os, shutil, signal, sys, tempfile
+from orchestrator.cosim import signals
+from orchestrator.cosim.system import open_system
+
+real = shutil.rmtree
+calls = []
+def rmtree(*args, **kw):  # the signal arrives while the first FMU's folder is removed
+    calls.append(args[0])
+    if len(calls) == 1:
+        os.kill(os.getpid(), signal.SIGTERM)
+    return real(*args, **kw)
+shutil.rmtree = rmtree
+signals.install()
+signals.set_mode(signals.RAISE)
+try:
+    with open_system(sys.argv[1]) as system:
+        print(len(system.components), "loaded")
+    print("not stopped")
+except signals.Stopped:
+    print("stopped")
+print(sorted(os.listdir(tempfile.gettempdir())))
+"""
+
+
+def test_a_signal_while_a_system_is_closed_closes_every_component(system, tmp_path):
+    # the soak: a compare worker stopped as its run ended left three of its four extracted
+    # FMUs: the signal, held while the first FMU's folder was removed, was raised at the
+    # end of that one's close and left the loop over the others
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    r = subprocess.run([sys.executable, "-c", CLOSING, str(system)], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60, env=dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp)))
+    assert r.stdout.splitlines() == ["4 loaded", "stopped", "[]"], r.stdout + r.stderr
+
+
 @pytest.mark.parametrize("what", ["fmu", "ssp"])
 def test_a_signal_as_a_temporary_folder_is_made_leaves_none(system, tmp_path, what):
     # the soak: a compare worker stopped while it opened an FMU left fmu_Trajectory_...,

@@ -384,11 +384,12 @@ class Master:
                 watch.look(stats.steps)
 
     def close(self) -> None:
-        for comp in self.components:
-            try:
-                comp.close()
-            except Exception:  # closing must not mask the original error
-                pass
+        with signals.deferred():  # every component closed before a signal stops the command
+            for comp in self.components:
+                try:
+                    comp.close()
+                except Exception:  # closing must not mask the original error
+                    pass
 
 
 class _CostWatch:

@@ -263,9 +263,10 @@ def open_system(path: str | Path, backend: str = "fmu", parameter_sets: Sequence
             signals.check()
             yield LoadedSystem(desc, comps, connections, start, hashes, dropped)
         finally:
-            for comp in comps:
-                with contextlib.suppress(Exception):
-                    comp.close()
+            with signals.deferred():  # every component closed (its folder removed) before a signal stops us
+                for comp in comps:
+                    with contextlib.suppress(Exception):
+                        comp.close()
 
 
 def _load(desc: SystemDescription, c, path, backend: str, replace, hashes: dict[str, str]) -> Component:
