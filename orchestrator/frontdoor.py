@@ -175,6 +175,7 @@ def outcome(exc: BaseException, command: str, checking: bool = False, stopped: s
     from fmus.build import BuildError
     from fmus.models.errors import ModelError
 
+    exc = _the_stop_behind(exc)
     if isinstance(exc, signals.Stopped):
         return exc.exit_status, f"cosim: {command} stopped by {signal.Signals(exc.signum).name}; " \
                                 f"{stopped or 'nothing was started'}"
@@ -198,6 +199,20 @@ def outcome(exc: BaseException, command: str, checking: bool = False, stopped: s
         traceback.print_exception(exc)
     return EXIT_FAILURE, (f"cosim: internal error in {command}: {type(exc).__name__}: {_one_line(exc)} "
                           "(COSIM_DEBUG=1 prints where; please report it)")
+
+
+def _the_stop_behind(exc: BaseException) -> BaseException:
+    """The signal an error was raised while unwinding from, if any, else the error: code
+    that a signal stopped half-way can fail in its own clean-up (the soak: identify stopped
+    inside matplotlib's layout, whose ``finally`` then raised "Invalid bounding box"), and
+    that failure is the stop's, not a new one."""
+    seen, e = set(), exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, (signals.Stopped, KeyboardInterrupt)):
+            return e
+        seen.add(id(e))
+        e = e.__context__
+    return exc
 
 
 def _one_line(exc: BaseException) -> str:

@@ -159,6 +159,26 @@ def test_a_signal_held_back_while_a_command_finished_is_said_in_one_line(sig, st
     assert said == [f"cosim: publish stopped by {sig} as it finished; its work is complete and written"], r.stderr
 
 
+def test_an_error_in_the_clean_up_of_a_stopped_command_is_the_stop():
+    # the soak: identify stopped inside matplotlib's layout, whose clean-up then raised
+    # ValueError("Invalid bounding box"): "internal error", exit 1, instead of the stop
+    from orchestrator.cosim import signals
+    from orchestrator.frontdoor import outcome
+
+    try:
+        try:
+            raise signals.Stopped(signal.SIGTERM)
+        finally:
+            raise ValueError("Invalid bounding box")
+    except ValueError as exc:
+        status, line = outcome(exc, "identify", stopped="nothing was written")
+    assert (status, line) == (143, "cosim: identify stopped by SIGTERM; nothing was written")
+    try:
+        raise ValueError("a failure of its own")
+    except ValueError as exc:
+        assert outcome(exc, "identify")[0] == 1
+
+
 @pytest.mark.parametrize("sig, status", [("SIGINT", 130), ("SIGTERM", 143)])
 def test_a_command_that_reported_its_stop_is_not_said_to_have_finished(sig, status):
     # hil stopped while stepping said "interrupted at t = 3.75 s", then the front door added
