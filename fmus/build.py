@@ -43,10 +43,12 @@ import json
 import platform
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import sysconfig
 import tempfile
+import threading
 import zipfile
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -480,8 +482,10 @@ def build_all(out_dir: str | Path = DIST, force: bool = False, identifiers: Sequ
     out_dir = Path(out_dir)
     made = not out_dir.exists()
     out_dir.mkdir(parents=True, exist_ok=True)
-    snapshot = Path(tempfile.mkdtemp(prefix="ballscrew_fmu_build_"))
+    snapshot = None
     try:
+        with _signals_held():  # the folder and its name together, for the removal below
+            snapshot = Path(tempfile.mkdtemp(prefix="ballscrew_fmu_build_"))
         models, slaves, digest = _snapshot(Path(models_dir).resolve(), snapshot)
         build_hash = build_hash or digest
         package = f"ballscrew_models_{build_hash}"
@@ -517,7 +521,26 @@ def build_all(out_dir: str | Path = DIST, force: bool = False, identifiers: Sequ
             out_dir.rmdir()
         raise
     finally:
-        shutil.rmtree(snapshot, ignore_errors=True)
+        if snapshot is not None:
+            with _signals_held():
+                shutil.rmtree(snapshot, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """SIGINT and SIGTERM wait, blocked, until the block is done: the build's temporary
+    folder is made and named, or removed, whole (the signal soak found a build stopped
+    in between that left it). A held signal is delivered as the block ends, to whatever
+    handler the process has (the command line's stops the build there)."""
+    held = {signal.SIGINT, signal.SIGTERM}
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _build_one(model_class, snapshot: Path, package: str, core: str, template: Path, build_hash: str,

@@ -283,6 +283,37 @@ def test_a_signal_while_a_system_is_closed_closes_every_component(system, tmp_pa
     assert r.stdout.splitlines() == ["4 loaded", "stopped", "[]"], r.stdout + r.stderr
 
 
+BUILDING = """
+import os, signal, sys, tempfile
+from orchestrator.cosim import signals
+from fmus.build import build_all
+
+real = tempfile.mkdtemp
+def mkdtemp(*args, **kw):  # the signal arrives just as the build's folder exists
+    folder = real(*args, **kw)
+    os.kill(os.getpid(), signal.SIGTERM)
+    return folder
+tempfile.mkdtemp = mkdtemp
+signals.install()
+signals.set_mode(signals.RAISE)
+try:
+    build_all(sys.argv[1], force=True, identifiers=["Trajectory"])
+    print("not stopped")
+except signals.Stopped:
+    print("stopped")
+print(sorted(os.listdir(tempfile.gettempdir())), os.path.exists(sys.argv[1]))
+"""
+
+
+def test_a_build_stopped_as_its_folder_is_made_leaves_none(tmp_path):
+    # the soak's build trial 70: stopped at 0.66 s, left ballscrew_fmu_build_...
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    r = subprocess.run([sys.executable, "-c", BUILDING, str(tmp_path / "dist")], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120, env=dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp)))
+    assert r.stdout.splitlines() == ["stopped", "[] False"], r.stdout + r.stderr
+
+
 @pytest.mark.parametrize("what", ["fmu", "ssp"])
 def test_a_signal_as_a_temporary_folder_is_made_leaves_none(system, tmp_path, what):
     # the soak: a compare worker stopped while it opened an FMU left fmu_Trajectory_...,
