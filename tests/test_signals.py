@@ -219,12 +219,9 @@ def test_a_signal_that_lands_in_a_finalizer_still_stops_the_command(sig, status)
     assert (r.stdout, r.stderr) == (f"stopped {status}\n", "")
 
 
-TEMP_FOLDER = """
+SIGNAL_IN_MKDTEMP = """
 import os, signal, sys, tempfile
-from pathlib import Path
 from orchestrator.cosim import signals
-from orchestrator.cosim.fmu import FMUComponent
-from orchestrator.cosim.ssp import SSPArchive
 
 real = tempfile.mkdtemp
 def mkdtemp(*args, **kw):  # the signal arrives just as the folder exists, before its name is kept
@@ -234,6 +231,11 @@ def mkdtemp(*args, **kw):  # the signal arrives just as the folder exists, befor
 tempfile.mkdtemp = mkdtemp
 signals.install()
 signals.set_mode(signals.RAISE)
+"""
+
+TEMP_FOLDER = SIGNAL_IN_MKDTEMP + """
+from orchestrator.cosim.fmu import FMUComponent
+from orchestrator.cosim.ssp import SSPArchive
 try:
     if sys.argv[1] == "fmu":
         FMUComponent("plant", sys.argv[2])
@@ -283,19 +285,8 @@ def test_a_signal_while_a_system_is_closed_closes_every_component(system, tmp_pa
     assert r.stdout.splitlines() == ["4 loaded", "stopped", "[]"], r.stdout + r.stderr
 
 
-BUILDING = """
-import os, signal, sys, tempfile
-from orchestrator.cosim import signals
+BUILDING = SIGNAL_IN_MKDTEMP + """
 from fmus.build import build_all
-
-real = tempfile.mkdtemp
-def mkdtemp(*args, **kw):  # the signal arrives just as the build's folder exists
-    folder = real(*args, **kw)
-    os.kill(os.getpid(), signal.SIGTERM)
-    return folder
-tempfile.mkdtemp = mkdtemp
-signals.install()
-signals.set_mode(signals.RAISE)
 try:
     build_all(sys.argv[1], force=True, identifiers=["Trajectory"])
     print("not stopped")
