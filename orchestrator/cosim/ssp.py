@@ -32,6 +32,7 @@ from typing import Any, BinaryIO
 
 from lxml import etree
 
+from . import signals
 from .errors import OutputError, UsageError
 from .inputs import archive_limits, check_input_file, read_input
 
@@ -351,8 +352,6 @@ class SSPArchive:
         files.close()
         if not archive:
             return parse_ssd(SystemFiles(files.where, folder=files.folder), ssd)
-        from . import signals
-
         try:
             with signals.deferred():  # the folder and its name together: a signal waits until close() can find it
                 self._tmp = tempfile.mkdtemp(prefix="cosim_ssp_")
@@ -379,8 +378,6 @@ class SSPArchive:
 
     def close(self) -> None:
         if self._tmp is not None:
-            from . import signals
-
             with signals.deferred():  # a signal waits until the folder is gone (the soak found one left)
                 shutil.rmtree(self._tmp, ignore_errors=True)
                 self._tmp = None
